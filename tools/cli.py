@@ -9,8 +9,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from typing import Sequence
+
+# One BLAS thread per process, set before numpy loads: every hurohil process works on vectors
+# and matrices of a few dozen elements, where OpenBLAS's worker threads (one per core, spinning
+# after each call) only take CPU from the other nodes of a run on a 2-core machine. The children
+# of `hurohil run` inherit it; a user's own setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 COMMANDS = [
     "tools.cmd_run",
