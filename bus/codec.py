@@ -17,7 +17,7 @@ import cantools
 from cantools.database.can import Database, Message
 
 from bus.frame_timing import fd_dlc_length as _fd_dlc_length
-from bus.fastcodec import fast_codec_for
+from bus.fastcodec import FastMessageCodec, fast_codec_for
 from dbc import hsrv_dbc_path
 
 log = logging.getLogger(__name__)
@@ -98,6 +98,10 @@ class Codec:
 
     def message(self, name: str) -> Message:
         return self.db.get_message_by_name(name)
+
+    def fast_codec(self, name: str) -> "FastMessageCodec | None":
+        """The generated codec of message `name` (None where cantools is used)."""
+        return self._fast.get(name)
 
     def encode(self, name: str, signals: Mapping[str, Any]) -> can.Message:
         """A python-can frame for message `name`; raises on a programming error (unknown name or

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import random
+import struct
 from typing import Any, Callable, Mapping
 
 from cantools.database.can import Message, Signal
@@ -27,6 +28,14 @@ def _raw_range(s: Signal) -> tuple[int, int]:
 
 def _is_identity(s: Signal) -> bool:
     return s.scale == 1 and s.offset == 0 and isinstance(s.scale, int)
+
+
+_FORMATS = {8: "B", 16: "H", 32: "I", 64: "Q"}   # struct codes (unsigned; lower case = signed)
+
+
+def _raw_expr(s: Signal, var: str) -> str:
+    """Python expression of the raw integer of physical value `var` (round half to even, as cantools)."""
+    return f"round(({var} - {float(s.offset)!r}) / {float(s.scale)!r})"
 
 
 def _narrowed(s: Signal) -> bool:
@@ -47,14 +56,25 @@ class FastMessageCodec:
         for s in sigs:
             used |= ((1 << s.length) - 1) << s.start
         pad = ((1 << (8 * self.length)) - 1) & ~used   # cantools' padding=True: unused bits set
-        dec = ["def decode(data):", "    raw = int.from_bytes(data, 'little')", "    bad = None"]
-        enc = ["def encode(sig):", f"    acc = {pad}"]
+        self._pad = pad
+        self._sigs = sigs
+        self._env: dict[str, Any] = {"__builtins__": {"int": int, "round": round, "ValueError": ValueError}}
+        # byte-aligned 8/16/32/64-bit signals (most of hsrv.dbc): one struct call packs or unpacks
+        # the whole payload, instead of one big-integer shift per signal (~3x faster)
+        self._aligned = all(s.start % 8 == 0 and s.length in _FORMATS for s in sigs)
+        if self._aligned:
+            self._layout()
+        dec = ["def decode(data):", "    t = _unpack(data)" if self._aligned else
+               "    raw = int.from_bytes(data, 'little')", "    bad = None"]
+        enc = ["def encode(sig):"]
         names = []
         for i, s in enumerate(sigs):
-            mask = (1 << s.length) - 1
-            dec.append(f"    v{i} = (raw >> {s.start}) & {mask}")
-            if s.is_signed:
-                dec.append(f"    if v{i} & {1 << (s.length - 1)}: v{i} -= {1 << s.length}")
+            if self._aligned:
+                dec.append(f"    v{i} = t[{self._slot[s.name]}]")
+            else:
+                dec.append(f"    v{i} = (raw >> {s.start}) & {(1 << s.length) - 1}")
+                if s.is_signed:
+                    dec.append(f"    if v{i} & {1 << (s.length - 1)}: v{i} -= {1 << s.length}")
             if not _is_identity(s):
                 dec.append(f"    v{i} = v{i} * {float(s.scale)!r} + {float(s.offset)!r}")
             lo = float(s.minimum) if s.minimum is not None else float("-inf")
@@ -64,18 +84,78 @@ class FastMessageCodec:
             enc.append(f"    v = sig[{s.name!r}]")
             enc.append(f"    if not ({lo!r} <= v <= {hi!r}): raise ValueError("
                        f"'{message.name}.{s.name} = %r outside [{lo}, {hi}]' % (v,))")
-            enc.append(f"    acc |= ({'int(v)' if _is_identity(s) else f'round((v - {float(s.offset)!r}) / {float(s.scale)!r})'}"
-                       f" & {mask}) << {s.start}")
+            enc.append(f"    r{i} = {'int(v)' if _is_identity(s) else _raw_expr(s, 'v')}")
             names.append(f"{s.name!r}: v{i}")
         dec.append("    return {" + ", ".join(names) + "}, bad")
-        enc.append(f"    return acc.to_bytes({self.length}, 'little')")
-        ns: dict[str, Any] = {}
-        exec("\n".join(dec) + "\n" + "\n".join(enc), {"__builtins__": {"int": int, "round": round, "ValueError": ValueError}}, ns)
+        enc += self._pack_lines({s.name: f"r{i}" for i, s in enumerate(sigs)})
+        ns = self._exec("\n".join(dec) + "\n" + "\n".join(enc))
         self.decode_checked: Callable[[bytes], tuple[dict[str, float], str | None]] = ns["decode"]
         self.encode: Callable[[Mapping[str, Any]], bytes] = ns["encode"]
 
+    def _layout(self) -> None:
+        """struct formats over the whole payload: a field per signal, a byte per unused byte."""
+        at = {s.start // 8: s for s in self._sigs}
+        signed, unsigned, self._slot, self._fill = ["<"], ["<"], {}, []
+        byte, field = 0, 0
+        while byte < self.length:
+            s = at.get(byte)
+            if s is None:
+                signed.append("x")          # decode skips it
+                unsigned.append("B")        # encode writes cantools' padding (all ones)
+                self._fill.append(None)
+                byte += 1
+                continue
+            c = _FORMATS[s.length]
+            signed.append(c.lower() if s.is_signed else c)
+            unsigned.append(c)
+            self._slot[s.name] = field
+            self._fill.append(s.name)
+            field += 1
+            byte += s.length // 8
+        self._env["_unpack"] = struct.Struct("".join(signed)).unpack
+        self._env["_pack"] = struct.Struct("".join(unsigned)).pack
+
+    def _pack_lines(self, raw: dict[str, str]) -> list[str]:
+        """The return statement(s) that pack raw integer expressions (by signal name) into bytes."""
+        if self._aligned:
+            length = {s.name: s.length for s in self._sigs}
+            args = [f"{raw[n]} & {(1 << length[n]) - 1}" if n is not None else "255" for n in self._fill]
+            return [f"    return _pack({', '.join(args)})"]
+        out = [f"    acc = {self._pad}"]
+        out += [f"    acc |= ({raw[s.name]} & {(1 << s.length) - 1}) << {s.start}" for s in self._sigs]
+        return out + [f"    return acc.to_bytes({self.length}, 'little')"]
+
+    def _exec(self, code: str) -> dict[str, Any]:
+        ns: dict[str, Any] = {}
+        exec(code, dict(self._env), ns)
+        return ns
+
     def decode(self, data: bytes) -> dict[str, float]:
         return self.decode_checked(data)[0]
+
+    def clipped_packer(self, order: list[str]) -> Callable[[list[float]], bytes]:
+        """A generated ``pack(values) -> bytes`` for a sender of sampled data (the plant's sensors).
+
+        ``values`` are the signals in ``order`` (every signal once). Unlike ``encode`` a value
+        outside its DBC range saturates at the limit, and NaN reads the minimum (a sensor that
+        blew up), instead of raising: a sensor's reading is clipped, not refused. Straight-line
+        code per signal, as ``encode``: about 3x faster than a loop over the signals."""
+        sig = {s.name: s for s in self.message.signals}
+        if sorted(order) != sorted(sig):
+            raise ValueError(f"{self.message.name}: packer order {order} does not match the DBC {sorted(sig)}")
+        lines = ["def pack(v):"]
+        for i, name in enumerate(order):
+            s = sig[name]
+            rlo, rhi = _raw_range(s)
+            lo = float(s.minimum) if s.minimum is not None else min(rlo * s.scale + s.offset, rhi * s.scale + s.offset)
+            hi = float(s.maximum) if s.maximum is not None else max(rlo * s.scale + s.offset, rhi * s.scale + s.offset)
+            lines.append(f"    x = v[{i}]")
+            lines.append(f"    if not x >= {lo!r}: x = {lo!r}")
+            lines.append(f"    elif x > {hi!r}: x = {hi!r}")
+            lines.append(f"    r{i} = {'round(x)' if _is_identity(s) else _raw_expr(s, 'x')}")
+        lines += self._pack_lines({name: f"r{i}" for i, name in enumerate(order)})
+        ns = self._exec("\n".join(lines))
+        return ns["pack"]
 
 
 def _qualifies(message: Message) -> bool:

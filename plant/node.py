@@ -128,11 +128,11 @@ class NodeOptions:
 class _Writer:
     """Encodes one DBC message from values in signal order (Tick first), clipped to the DBC range.
 
-    The plant sends four to six frames per 1 ms tick, and cantools' general encoder costs about
-    20 us a frame here (a third of a lockstep tick's budget), so little-endian messages are packed
-    by integer shifts built from the DBC's own signal layout (start bit, length, scale, offset,
-    sign) and checked byte for byte against cantools at construction; anything else, or a
-    mismatch, uses cantools. Clipping first: a value out of range is a saturated sensor.
+    The plant sends four to six frames per 1 ms tick; cantools' general encoder costs about 20 us
+    a frame here, so the writer packs with bus.fastcodec's generated clipping packer (straight-line
+    shifts from the DBC's own layout, checked byte for byte against cantools at construction) and
+    falls back to cantools for a message that does not qualify or does not match. Clipping first:
+    a value out of range is a saturated sensor.
     """
 
     def __init__(self, codec: Codec, name: str, names: Iterable[str]) -> None:
@@ -146,19 +146,9 @@ class _Writer:
         self.hi = np.array([s.maximum for s in sigs], dtype=float)
         self.scale = np.array([s.scale for s in sigs], dtype=float)
         self.offset = np.array([s.offset for s in sigs], dtype=float)
-        self._lo, self._hi = self.lo.tolist(), self.hi.tolist()
-        self._sc, self._off = self.scale.tolist(), self.offset.tolist()
-        self.shifts = [s.start for s in sigs]
-        self.masks = [(1 << s.length) - 1 for s in sigs]
-        tick = sig["Tick"]
-        self.fast = (all(s.byte_order == "little_endian" and not s.is_float and not s.is_multiplexer
-                         for s in self.msg.signals) and not self.msg.is_multiplexed()
-                     and tick.start == 0 and tick.scale == 1 and tick.offset == 0)
-        self.length = self.msg.length
-        # cantools' padding=True sets every bit no signal uses to 1: the raw-zero frame is that pattern
-        raw_zero = {"Tick": 0, **dict(zip(self.names[1:], self.offset.tolist()))}
-        self.pad = int.from_bytes(self.msg.encode(raw_zero, scaling=True, padding=True, strict=False),
-                                  "little") if self.fast else 0
+        fc = codec.fast_codec(name)
+        self._pack = fc.clipped_packer(self.names) if fc is not None else None
+        self.fast = self._pack is not None
         if self.fast and not self._matches_cantools():
             log.warning("%s: fast encoder differs from cantools; using cantools", name)
             self.fast = False
@@ -170,16 +160,8 @@ class _Writer:
         return self.msg.encode(d, scaling=True, padding=True, strict=False)
 
     def _pack_fast(self, tick: int, v: np.ndarray) -> bytes:
-        """Clip, scale, round (half to even, as cantools) and shift each signal into one integer."""
-        acc = tick | self.pad
-        for x, lo, hi, sc, off, sh, m in zip(v.tolist(), self._lo, self._hi, self._sc, self._off,
-                                             self.shifts, self.masks):
-            if not x >= lo:          # also NaN: a sensor that blew up reads its minimum
-                x = lo
-            elif x > hi:
-                x = hi
-            acc |= (round((x - off) / sc) & m) << sh
-        return acc.to_bytes(self.length, "little")
+        assert self._pack is not None
+        return self._pack([tick, *v.tolist()])
 
     def _matches_cantools(self) -> bool:
         rng = np.random.default_rng(1)
@@ -200,7 +182,7 @@ class _Writer:
         tick &= 0xFFFFFFFF
         data = self._pack_fast(tick, v) if self.fast else self._pack_cantools(tick, v)
         return can.Message(arbitration_id=self.msg.frame_id, is_extended_id=False, is_fd=True,
-                           bitrate_switch=True, data=data, dlc=len(data))
+                           bitrate_switch=True, data=data, dlc=len(data), check=False)
 
 
 class GroundTruthLog:
