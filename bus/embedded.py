@@ -44,13 +44,29 @@ Delivery rules (tested in tests/test_embedded_bus*.py):
   the others, so this bus counts instead.) A peer
   that timed out is marked congested and further frames to it are dropped without waiting until
   it reads again, so one stuck receiver cannot slow the channel down for the others. ``stats``
-  shows the counters and ``shutdown()`` logs the drops.
+  shows the counters and ``shutdown()`` logs the drops;
+- python-can filters (``can_filters``, ``set_filters``) work as on any bus, and are also
+  published to the senders (``<door>.flt``, see "receive filters" below) so that a sender skips a
+  bus for frames its filters reject, the way a SocketCAN socket with CAN_RAW_FILTER is never
+  woken for them: a node that wants 2 of the channel's IDs no longer wakes for all of them. Once
+  ``set_filters()`` returns, every frame sent afterwards is checked against the new filters; a frame
+  already in flight is still filtered by the receiver, so nothing that passes is lost.
+  ``filter_at_sender=False`` keeps the old receiver-only filtering.
+
+Latency (benchmarks/bus_throughput.py): one frame costs about 16-35 us one-way at p50 on this
+2-core VM; the tail is not the bus: with both sides SCHED_FIFO, a receiver's p99 follows the
+hypervisor (vCPU stalls of 1-5 ms, visible as steal time, and as the same lateness of the sender's
+own timer wake-ups), and without SCHED_FIFO the other processes' CPU use (runqueue wait). The
+opt-in ``spin_us`` (python-can config key ``spin_us``) makes ``recv()`` poll for that long before
+it sleeps: it saves the epoll wake-up of a sleeping process (~10 us at p50) only for frames that
+arrive within the spin, burns the core meanwhile, and is capped at 1 ms; the nodes leave it off.
 """
 from __future__ import annotations
 
 import array
 import atexit
 import logging
+import mmap
 import os
 import select
 import socket
@@ -78,6 +94,8 @@ _WARN_EVERY_S = 1.0
 _SUN_PATH_MAX = 107
 _RECV_RESCAN_S = 0.1                  # a receiving bus re-checks the directory at most this often
 _FAIR_BATCH = 64                      # frames served before looking for newly ready pairs
+_SPIN_MAX_US = 1000.0                 # cap on spin_us: a spin is a bounded wait, never a busy loop
+_FLT_SUFFIX = ".flt"                  # a bus's published receive filters, next to its door
 
 # Wire format: u32 arbitration id, u8 flags, u8 dlc, u8 magic, then the payload bytes.
 _HDR = struct.Struct("<IBBB")
@@ -154,10 +172,83 @@ def _is_live_socket(path: str) -> bool | None:
         probe.close()
 
 
+# ------------------------------------------------------- receive filters, published to senders
+# A bus with can_filters publishes them in a small shared file (its "filter board", <door stem>.flt,
+# mmap'ed by every peer) so that senders skip it for frames it would drop, as a SocketCAN socket
+# with CAN_RAW_FILTER is never woken for them. Layout: u32 sequence (odd while being written: a
+# seqlock), u32 entry count (_FLT_ALL: no filters, accept everything), then count entries of
+# (u32 id, u32 mask, u8 kinds: 1 = standard frames, 2 = extended frames). The receiver keeps
+# applying python-can's filters after recv(), so a frame sent before a sender saw an update is
+# still filtered correctly; a board a sender cannot read means "accept everything".
+_FLT_HDR = struct.Struct("<II")
+_FLT_ENT = struct.Struct("<IIB3x")
+_FLT_ALL = 0xFFFFFFFF
+_FLT_MAX = 256                        # more filters than this: published as "accept everything"
+_FLT_SIZE = 4096
+_U32 = 0xFFFFFFFF
+
+
+def _compile_filters(filters: Any) -> tuple[tuple[int, int, int], ...] | None:
+    """python-can filters as board entries (id, mask, kinds), exactly ``BusABC._matches_filters``.
+
+    A frame passes if any filter matches: ``(arbitration_id ^ can_id) & can_mask == 0`` and, when
+    the filter has ``extended``, ``extended == is_extended_id``. Wire IDs are u32, so the mask's
+    higher bits only decide whether a filter can match at all. None: accept everything (no
+    filters, or filters this bus cannot represent; the receiver then filters alone, as before).
+    """
+    if not filters:
+        return None
+    out = []
+    try:
+        for f in filters:
+            can_id, mask = f["can_id"], f["can_mask"]
+            if not isinstance(can_id, int) or not isinstance(mask, int):
+                return None
+            if "extended" in f:
+                ext = f["extended"]
+                kinds = (0 if ext != False else 1) | (0 if ext != True else 2)  # noqa: E712
+            else:
+                kinds = 3
+            if kinds == 0 or (can_id & mask & ~_U32):
+                continue  # matches no frame with a u32 ID
+            mask32 = mask & _U32
+            out.append((can_id & mask32, mask32, kinds))
+    except Exception:  # noqa: BLE001 - odd filter objects: let python-can judge them in recv()
+        return None
+    if len(out) > _FLT_MAX:
+        return None
+    return tuple(out)
+
+
+def _entries_match(entries: tuple[tuple[int, int, int], ...], arb_id: int, ext: bool) -> bool:
+    kind = 2 if ext else 1
+    for can_id, mask, kinds in entries:
+        if kinds & kind and arb_id & mask == can_id:
+            return True
+    return False
+
+
+def _read_board(board: mmap.mmap) -> tuple[bytes, tuple[tuple[int, int, int], ...] | None]:
+    """(sequence bytes, entries) of a peer's filter board; a torn or odd board: accept all."""
+    for _ in range(8):
+        seq = board[0:4]
+        if seq[0] & 1:
+            continue
+        count = _FLT_HDR.unpack_from(board, 0)[1]
+        if count == _FLT_ALL or count > _FLT_MAX:
+            entries = None
+        else:
+            entries = tuple(_FLT_ENT.iter_unpack(board[8:8 + count * _FLT_ENT.size]))
+        if board[0:4] == seq:
+            return seq, entries
+    return board[0:4], None  # a writer mid-update (or died in it): send everything for now
+
+
 class _Peer:
     """Another bus on the channel, as we send to it: our end of a pair whose other end it holds."""
 
-    __slots__ = ("name", "path", "sock", "send", "fileno", "dropped", "congested")
+    __slots__ = ("name", "path", "sock", "send", "fileno", "dropped", "congested", "board", "seq",
+                 "accept", "cache", "skipped")
 
     def __init__(self, name: str, path: str, sock: socket.socket) -> None:
         self.name = name
@@ -167,6 +258,35 @@ class _Peer:
         self.fileno = sock.fileno()
         self.dropped = 0
         self.congested = False
+        self.board: mmap.mmap | None = None  # its published filters (None: it accepts everything)
+        self.seq = b""
+        self.accept: tuple[tuple[int, int, int], ...] | None = None
+        self.cache: dict[int, bool] = {}     # (arbitration id << 1 | extended) -> passes
+        self.skipped = 0                     # frames not sent because its filters reject them
+        try:
+            fd = os.open(path[:-len(_SOCK_SUFFIX)] + _FLT_SUFFIX, os.O_RDONLY | os.O_NOFOLLOW)
+        except OSError:
+            return  # an older bus, or one that is leaving
+        try:
+            if os.fstat(fd).st_size >= _FLT_SIZE:
+                self.board = mmap.mmap(fd, _FLT_SIZE, access=mmap.ACCESS_READ)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+
+    def reload(self) -> None:
+        self.seq, self.accept = _read_board(self.board)
+        self.cache = {}
+
+    def close(self) -> None:
+        self.sock.close()
+        if self.board is not None:
+            try:
+                self.board.close()
+            except (BufferError, OSError):
+                pass
+            self.board = None
 
 
 class EmbeddedBus(can.BusABC):
@@ -176,14 +296,23 @@ class EmbeddedBus(can.BusABC):
     :param receive_own_messages: also deliver this bus's own frames to it (``is_rx=False``).
     :param fd: CAN FD mode (default True); with False, FD frames are neither sent nor received.
     :param send_timeout: seconds ``send()`` waits for a full receiver when no ``timeout`` is given.
+    :param spin_us: opt-in, microseconds ``recv()`` keeps polling (non-blocking) before it sleeps
+        in epoll when nothing is ready (default 0: sleep at once). A spin burns its core for up to
+        that long on every idle ``recv()``; see the module doc for what it buys on a VM.
+    :param filter_at_sender: publish ``can_filters`` to the senders on the channel so that they
+        skip this bus for frames it would drop (default True; False: filter after recv() only).
     :param bitrate, data_bitrate: accepted for compatibility; this bus does not time frames.
     """
 
     def __init__(self, channel: Any = None, can_filters: can.typechecking.CanFilters | None = None,
                  receive_own_messages: bool = False, fd: bool = True,
-                 send_timeout: float = DEFAULT_SEND_TIMEOUT_S, bitrate: int | None = None,
-                 data_bitrate: int | None = None, **kwargs: Any) -> None:
+                 send_timeout: float = DEFAULT_SEND_TIMEOUT_S, spin_us: float = 0.0,
+                 filter_at_sender: bool = True, bitrate: int | None = None, data_bitrate: int | None = None, **kwargs: Any) -> None:
         self.channel = _validate_channel(channel)
+        try:  # python-can config files hand every value over as a string
+            self._spin_s = min(max(float(spin_us), 0.0), _SPIN_MAX_US) * 1e-6
+        except (TypeError, ValueError):
+            raise EmbeddedBusError(f"bad spin_us {spin_us!r}: give microseconds, 0..{_SPIN_MAX_US:g}") from None
         self.channel_info = f"hurohil embedded bus, channel {self.channel!r}"
         self._fd = bool(fd) if fd is not None else True
         self._can_protocol = CanProtocol.CAN_FD if self._fd else CanProtocol.CAN_20
@@ -219,18 +348,26 @@ class EmbeddedBus(can.BusABC):
         if len(os.fsencode(self._path)) > _SUN_PATH_MAX:
             raise EmbeddedBusError(f"socket path {self._path} is longer than the {_SUN_PATH_MAX} bytes a "
                                    "Unix socket allows; use a shorter channel or HUROHIL_BUS_DIR")
+        self._board_path = self._path[:-len(_SOCK_SUFFIX)] + _FLT_SUFFIX
+        self._board: mmap.mmap | None = None
+        self._filter_at_sender = bool(filter_at_sender) and filter_at_sender not in ("0", "false", "False")
+        self._own_accept: tuple[tuple[int, int, int], ...] | None = None
+        self._skipped_gone = 0
         door = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         for attempt in range(5):  # the channel dir can be rmdir'ed by a leaving peer in between
             _private_dir(self._dir)
             try:
+                self._open_board()  # before the door: a peer that finds the door finds the board
                 door.bind(self._path)
                 break
             except FileNotFoundError:
                 if attempt == 4:
                     door.close()
+                    self._close_board()
                     raise EmbeddedBusError(f"cannot bind {self._path}: directory keeps vanishing") from None
             except OSError as exc:
                 door.close()
+                self._close_board()
                 raise EmbeddedBusError(f"cannot bind {self._path}: {exc.strerror}") from None
         door.setblocking(False)
         self._sock = door
@@ -253,6 +390,60 @@ class EmbeddedBus(can.BusABC):
             self._rescan(force=True)
         super().__init__(channel=self.channel, can_filters=can_filters, **kwargs)
         _OPEN_BUSES.add(self)
+
+    # ---------------------------------------------------------------- filters
+    def _open_board(self) -> None:
+        """Create our filter board (mode 0600, "accept everything"); without one, peers send all."""
+        if self._board is not None:
+            return
+        try:
+            fd = os.open(self._board_path, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+        except FileNotFoundError:
+            raise
+        except OSError as exc:
+            LOG.info("no filter board %s (%s): senders will not skip this bus", self._board_path, exc)
+            return
+        try:
+            os.ftruncate(fd, _FLT_SIZE)
+            self._board = mmap.mmap(fd, _FLT_SIZE)
+            _FLT_HDR.pack_into(self._board, 0, 0, _FLT_ALL)
+        except OSError:
+            self._close_board()
+        finally:
+            os.close(fd)
+
+    def _close_board(self) -> None:
+        if self._board is not None:
+            self._board.close()
+            self._board = None
+        try:
+            os.unlink(self._board_path)
+        except OSError:
+            pass
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        """python-can's hook (set_filters, and can_filters at open): publish them to the senders.
+
+        Returns once the board is updated: every frame a peer sends from then on is checked
+        against the new filters. The receive side applies python-can's filters as well.
+        """
+        entries = _compile_filters(filters)
+        self._own_accept = entries
+        board = self._board
+        if board is None:
+            return
+        if not self._filter_at_sender:
+            entries = None
+        with self._lock:
+            seq = _FLT_HDR.unpack_from(board, 0)[0]
+            struct.pack_into("<I", board, 0, (seq + 1) & _U32 | 1)  # odd: being written
+            if entries is None:
+                struct.pack_into("<I", board, 4, _FLT_ALL)
+            else:
+                struct.pack_into("<I", board, 4, len(entries))
+                for i, entry in enumerate(entries):
+                    _FLT_ENT.pack_into(board, 8 + i * _FLT_ENT.size, *entry)
+            struct.pack_into("<I", board, 0, (seq + 2) & _U32 & ~1)
 
     # ------------------------------------------------------------------ peers
     @staticmethod
@@ -298,13 +489,18 @@ class EmbeddedBus(can.BusABC):
                 LOG.info("removed stale socket %s of a bus that died", path)
             except OSError:
                 pass
+            try:
+                os.unlink(path[:-len(_SOCK_SUFFIX)] + _FLT_SUFFIX)
+            except OSError:
+                pass
 
     def _drop_peer(self, peer: _Peer, stale: bool) -> None:
         if self._peers.pop(peer.name, None) is None:
             return
         self._peer_list = list(self._peers.values())
         self._gone_dropped += peer.dropped
-        peer.sock.close()
+        self._skipped_gone += peer.skipped
+        peer.close()
         if stale:
             self._remove_stale(peer.path)
 
@@ -477,7 +673,23 @@ class EmbeddedBus(can.BusABC):
                 self._rescan()
             self._sent += 1
             waiting = None
+            arb_id = msg.arbitration_id
+            key = arb_id << 1 | (flags & _F_EXT)
             for peer in self._peer_list:
+                board = peer.board
+                if board is not None:  # skip a peer whose published filters reject the frame
+                    if board[0:4] != peer.seq:
+                        peer.reload()
+                    if peer.accept is not None:
+                        cache = peer.cache
+                        ok = cache.get(key)
+                        if ok is None:
+                            if len(cache) > 4096:
+                                cache.clear()
+                            ok = cache[key] = _entries_match(peer.accept, arb_id, flags & _F_EXT)
+                        if not ok:
+                            peer.skipped += 1
+                            continue
                 try:
                     peer.send(frame)
                     self._delivered += 1
@@ -494,7 +706,8 @@ class EmbeddedBus(can.BusABC):
             if waiting:
                 self._wait_and_send(waiting, frame, self._send_timeout if timeout is None else timeout)
             own = self._own_tx
-            if own is not None:
+            if own is not None and (self._own_accept is None
+                                    or _entries_match(self._own_accept, arb_id, flags & _F_EXT)):
                 try:
                     own.send(_HDR.pack(msg.arbitration_id, flags | _F_OWN, msg.dlc, _MAGIC) + data)
                 except OSError:
@@ -604,6 +817,8 @@ class EmbeddedBus(can.BusABC):
                     finally:
                         self._lock.release()
                 try:
+                    if self._spin_s and left != 0 and self._spin(left):
+                        continue
                     if not self._refresh_ready(left):
                         if timeout is not None and left <= 0:
                             return None
@@ -639,11 +854,26 @@ class EmbeddedBus(can.BusABC):
             self._received += 1
             return msg
 
+    def _spin(self, left: float) -> bool:
+        """Poll without sleeping for up to ``spin_us`` (and ``left`` s, -1 = no limit): True if ready."""
+        spin = self._spin_s if left < 0 else min(self._spin_s, left)
+        end = time.perf_counter() + spin
+        poll = self._ep.poll
+        while True:
+            events = poll(0)
+            if events:
+                return self._take_events(events)
+            if time.perf_counter() >= end:
+                return False
+
     def _refresh_ready(self, timeout: float) -> bool:
         """epoll for ready pairs (``timeout`` s, -1 forever); add them to the ready list."""
         events = self._ep.poll(timeout)
         if not events:
             return False
+        return self._take_events(events)
+
+    def _take_events(self, events: list[tuple[int, int]]) -> bool:
         ready = self._ready
         have = {fd for fd, _r in ready}
         for fd, _ev in events:
@@ -678,11 +908,14 @@ class EmbeddedBus(can.BusABC):
 
     @property
     def stats(self) -> dict[str, Any]:
-        """Counters: sent (send() calls), delivered (frames written to peers), received, dropped
-        (total, and per live peer), malformed datagrams, stale sockets removed, live peers."""
+        """Counters: sent (send() calls), delivered (frames written to peers), received,
+        skipped_by_filter (frames not written to a peer whose published filters reject them),
+        dropped (total, and per live peer), malformed datagrams, stale sockets removed, live peers."""
         with self._lock:
             per_peer = {p.name: p.dropped for p in self._peers.values()}
+            skipped = sum(p.skipped for p in self._peers.values()) + self._skipped_gone
             return {"sent": self._sent, "delivered": self._delivered, "received": self._received,
+                    "skipped_by_filter": skipped,
                     "dropped": sum(per_peer.values()) + self._gone_dropped + self._own_dropped,
                     "dropped_per_peer": per_peer, "malformed": self._malformed,
                     "stale_removed": self._stale_removed, "peers": len(self._peers)}
@@ -702,7 +935,7 @@ class EmbeddedBus(can.BusABC):
                     peer.send(_BYE)
                 except OSError:
                     pass
-                peer.sock.close()
+                peer.close()
             self._peers.clear()
             self._peer_list = []
             if self._own_tx is not None:
@@ -713,10 +946,14 @@ class EmbeddedBus(can.BusABC):
                     os.unlink(self._path)
                 except OSError:
                     pass
+                self._close_board()
                 try:
                     os.rmdir(self._dir)  # only succeeds when we were the last one
                 except OSError:
                     pass
+            elif self._board is not None:
+                self._board.close()
+                self._board = None
             if self._sock is not None:
                 self._sock.close()
                 self._sock = None

@@ -13,11 +13,12 @@ import subprocess
 import sys
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
+from types import SimpleNamespace
 
 import can
 import pytest
 
-from bus.embedded import EmbeddedBus, EmbeddedBusError, runtime_dir
+from bus.embedded import EmbeddedBus, EmbeddedBusError, _compile_filters, _entries_match, runtime_dir
 
 CTX = mp.get_context("spawn")
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -48,6 +49,9 @@ def _peer_main(config: dict, cmds, out) -> None:
                 while len(bus.peers()) < cmd[1] and time.monotonic() < deadline:
                     time.sleep(0.005)
                 out.put(("peers", len(bus.peers())))
+            elif cmd[0] == "filters":
+                bus.set_filters(cmd[1])
+                out.put(("filters", None))  # returned: the board is updated
             elif cmd[0] == "exit":
                 break
     finally:
@@ -85,6 +89,9 @@ class Peer:
 
     def wait_peers(self, n: int) -> int:
         return self._ask("peers", n)
+
+    def set_filters(self, filters) -> None:
+        self._ask("filters", filters)
 
     def close(self) -> None:
         if self.proc.is_alive():
@@ -289,6 +296,167 @@ def test_filters_at_open_and_at_run_time(cfg, peers):
         assert bus.recv(timeout=0.1) is None
 
 
+# ------------------------------------------------ filters published to the senders
+def _random_filters(rng) -> list[dict]:
+    """python-can filter lists as users write them, with the odd cases python-can allows."""
+    out = []
+    for _ in range(rng.randrange(1, 5)):
+        ext = rng.random() < 0.5
+        top = 0x1FFFFFFF if ext else 0x7FF
+        f = {"can_id": rng.choice([rng.randrange(top + 1), rng.randrange(1 << 33), -rng.randrange(1, 99)]),
+             "can_mask": rng.choice([top, 0x7F0, 0, rng.randrange(top + 1), rng.randrange(1 << 34), -1])}
+        k = rng.random()
+        if k < 0.4:
+            f["extended"] = ext
+        elif k < 0.5:
+            f["extended"] = rng.choice([None, 0, 1])  # python-can compares with !=: keep its answer
+        out.append(f)
+    return out
+
+
+def _random_frame(rng) -> can.Message:
+    ext = rng.random() < 0.5
+    arb = rng.randrange(0x20000000 if ext else 0x800)
+    if rng.random() < 0.3:
+        arb = rng.choice([0, 0x7FF, 0x100, 0x1FFFFFFF if ext else 0x7F0])
+    return can.Message(arbitration_id=arb, is_extended_id=ext, data=b"f")
+
+
+def test_filters_published_to_senders_match_python_can_exactly(cfg):
+    """The sender's check of a peer's filters == python-can's own BusABC._matches_filters."""
+    import random
+    rng = random.Random(1234)
+    with can.Bus(**cfg) as ref:
+        mismatches = checked = 0
+        for _ in range(400):
+            filters = rng.choice([None, []]) if rng.random() < 0.05 else _random_filters(rng)
+            ref.set_filters(filters)
+            entries = _compile_filters(filters)
+            for _ in range(50):
+                msg = _random_frame(rng)
+                mine = entries is None or _entries_match(entries, msg.arbitration_id, msg.is_extended_id)
+                checked += 1
+                mismatches += mine != ref._matches_filters(msg)
+    assert checked == 20000 and mismatches == 0
+
+
+def _filtered_send_and_check(sender: EmbeddedBus, receivers: dict, frames: list[can.Message]) -> None:
+    """Send ``frames``; each receiver (Peer -> filters) gets exactly what python-can's filters pass."""
+    for p in receivers:
+        p.start_recv(len(frames), timeout=1.0)
+    for m in frames:
+        sender.send(m)
+    for p, filters in receivers.items():
+        want = [(m.arbitration_id, m.is_extended_id) for m in frames
+                if _matches(filters, m)]
+        got = [(m.arbitration_id, m.is_extended_id) for m in p.result()]
+        assert got == want
+
+
+def _matches(filters, msg: can.Message) -> bool:
+    """python-can's own filter code (BusABC._matches_filters), outside any bus."""
+    return can.BusABC._matches_filters(SimpleNamespace(_filters=filters or None), msg)
+
+
+def test_sender_skips_peers_whose_filters_reject_and_drops_nothing_that_passes(cfg, peers):
+    import random
+    rng = random.Random(99)
+    filt = [{"can_id": 0x100, "can_mask": 0x7F0, "extended": False},
+            {"can_id": 0x18FF0000, "can_mask": 0x1FFF0000}]
+    with can.Bus(**cfg) as bus:
+        child = peers(dict(cfg, can_filters=filt))
+        _wait_embedded(bus, child)
+        frames = [_random_frame(rng) for _ in range(300)]
+        frames += [can.Message(arbitration_id=0x100 + i, is_extended_id=False, data=b"p") for i in range(16)]
+        frames += [can.Message(arbitration_id=0x18FF0000 + i, is_extended_id=i % 2 == 0, data=b"q") for i in range(8)]
+        passing = sum(_matches(filt, m) for m in frames)
+        assert 20 < passing < len(frames) - 200
+        _filtered_send_and_check(bus, {child: filt}, frames)
+        assert bus.stats["skipped_by_filter"] == len(frames) - passing  # skipped at the sender
+        assert bus.stats["delivered"] == passing
+
+
+def test_set_filters_at_run_time_takes_effect_at_the_sender(cfg, peers):
+    import random
+    rng = random.Random(7)
+    with can.Bus(**cfg) as bus:
+        child = peers(cfg)
+        _wait_embedded(bus, child)
+        frames = [_random_frame(rng) for _ in range(200)]
+        _filtered_send_and_check(bus, {child: None}, frames)
+        assert bus.stats["skipped_by_filter"] == 0
+        skipped = 0
+        for _ in range(4):
+            filters = _random_filters(rng) + [{"can_id": 0x010, "can_mask": 0x7F0, "extended": False}]
+            child.set_filters(filters)  # returned: every frame sent from now on sees them
+            frames = [_random_frame(rng) for _ in range(150)]
+            frames += [can.Message(arbitration_id=0x010 + i, is_extended_id=False, data=b"w") for i in range(16)]
+            _filtered_send_and_check(bus, {child: filters}, frames)
+            skipped += sum(not _matches(filters, m) for m in frames)
+            assert bus.stats["skipped_by_filter"] == skipped
+        child.set_filters(None)  # back to everything
+        frames = [_random_frame(rng) for _ in range(100)]
+        _filtered_send_and_check(bus, {child: None}, frames)
+        assert bus.stats["skipped_by_filter"] == skipped
+
+
+def test_three_processes_each_receiver_gets_what_its_own_filters_pass(cfg, peers):
+    import random
+    rng = random.Random(3)
+    f_b = [{"can_id": 0x080, "can_mask": 0x7C0, "extended": False}]   # 0x080..0x0BF only
+    f_c = [{"can_id": 0x1, "can_mask": 0x1}]                           # odd IDs, both kinds
+    with can.Bus(**cfg) as bus:
+        b, c, d = peers(dict(cfg, can_filters=f_b)), peers(dict(cfg, can_filters=f_c)), peers(cfg)
+        wait_peers(bus, 3)
+        for p in (b, c, d):
+            assert p.wait_peers(3) == 3
+        frames = [_random_frame(rng) for _ in range(300)]
+        frames += [can.Message(arbitration_id=0x080 + i, is_extended_id=False, data=b"b") for i in range(0, 64, 3)]
+        _filtered_send_and_check(bus, {b: f_b, c: f_c, d: None}, frames)
+        assert bus.stats["skipped_by_filter"] == sum(not _matches(f, m) for f in (f_b, f_c) for m in frames)
+        # and a filtered bus still sends to everyone as usual
+        d.start_recv(5)
+        b.send([can.Message(arbitration_id=0x300 + i, data=b"x") for i in range(5)])
+        assert [m.arbitration_id for m in d.result()] == [0x300 + i for i in range(5)]
+        assert len(recv_n(bus, 5, timeout=2)) == 5
+
+
+def test_filter_at_sender_off_leaves_filtering_to_the_receiver(cfg, peers):
+    filt = [{"can_id": 0x100, "can_mask": 0x7FF}]
+    with can.Bus(**cfg) as bus:
+        child = peers(dict(cfg, can_filters=filt, filter_at_sender=False))
+        _wait_embedded(bus, child)
+        frames = [can.Message(arbitration_id=0x0FE + i, is_extended_id=False, data=b"o") for i in range(6)]
+        _filtered_send_and_check(bus, {child: filt}, frames)
+        assert bus.stats["skipped_by_filter"] == 0 and bus.stats["delivered"] == 6
+
+
+def test_own_echo_follows_own_filters(cfg):
+    with can.Bus(receive_own_messages=True, can_filters=[{"can_id": 0x5, "can_mask": 0x7FF}], **cfg) as bus:
+        bus.send(can.Message(arbitration_id=0x4, data=b"no"))
+        bus.send(can.Message(arbitration_id=0x5, data=b"yes"))
+        got = recv_n(bus, 2, timeout=0.3)
+        assert [m.arbitration_id for m in got] == [0x5]
+
+
+def test_torn_or_foreign_filter_board_means_send_everything(cfg, channel):
+    """A board mid-update (odd sequence) or garbage: the sender delivers, the receiver filters."""
+    import mmap
+    with can.Bus(can_filters=[{"can_id": 0x1, "can_mask": 0x7FF}], **cfg) as rx, can.Bus(**cfg) as tx:
+        wait_peers(tx, 1)
+        with open(rx._board_path, "r+b") as f, mmap.mmap(f.fileno(), 0) as board:
+            board[0:4] = (int.from_bytes(board[0:4], "little") | 1).to_bytes(4, "little")  # "writing"
+            tx.send(can.Message(arbitration_id=0x2, data=b"a"))
+            tx.send(can.Message(arbitration_id=0x1, data=b"b"))
+            assert tx.stats["skipped_by_filter"] == 0 and tx.stats["delivered"] == 2
+            board[4:8] = (10 ** 6).to_bytes(4, "little")  # more entries than a board holds
+            board[0:4] = (int.from_bytes(board[0:4], "little") + 1).to_bytes(4, "little")
+            tx.send(can.Message(arbitration_id=0x2, data=b"c"))
+            assert tx.stats["delivered"] == 3
+        got = recv_n(rx, 3, timeout=0.3)
+        assert [bytes(m.data) for m in got] == [b"b"]  # python-can's filters still ran at rx
+
+
 def test_own_messages_off_by_default_on_with_receive_own_messages(cfg, peers):
     msg = can.Message(arbitration_id=0x42, is_extended_id=False, is_fd=True, bitrate_switch=True, data=bytes(range(12)))
     with can.Bus(**cfg) as quiet, can.Bus(receive_own_messages=True, **cfg) as echo:
@@ -341,15 +509,16 @@ def test_sigkilled_peer_leaves_stale_socket_that_is_cleaned_and_channel_survives
         wait_peers(a, 2)
         chan_dir = os.path.join(runtime_dir(), channel)
         victim_files = [n for n in os.listdir(chan_dir) if n.startswith(f"{victim.pid}-")]
-        assert len(victim_files) == 1
+        assert sorted(os.path.splitext(n)[1] for n in victim_files) == [".flt", ".sock"]
+        victim_files.sort(key=lambda n: n.endswith(".flt"))  # the door first, its filter board second
         os.kill(victim.pid, signal.SIGKILL)
         victim.proc.join(10)
-        assert os.path.exists(os.path.join(chan_dir, victim_files[0]))  # stale file left behind
+        assert all(os.path.exists(os.path.join(chan_dir, n)) for n in victim_files)  # stale files left
         for m in numbered(0x300, 8):
             a.send(m)  # must not raise
         assert len(recv_n(b, 8)) == 8
         assert a.stats["dropped"] == 0
-        assert not os.path.exists(os.path.join(chan_dir, victim_files[0]))
+        assert not any(os.path.exists(os.path.join(chan_dir, n)) for n in victim_files)
         assert a.stats["stale_removed"] == 1
         b.send(can.Message(arbitration_id=7, data=b"ok"))
         assert a.recv(timeout=2) is not None
@@ -398,9 +567,12 @@ def test_shutdown_is_idempotent_and_removes_socket_file(cfg, channel):
     bus = can.Bus(**cfg)
     path = bus._path
     assert stat.S_ISSOCK(os.stat(path).st_mode)
+    board = path[:-len(".sock")] + ".flt"
+    assert stat.S_IMODE(os.stat(board).st_mode) == 0o600
     bus.shutdown()
     bus.shutdown()
-    assert not os.path.exists(path)
+    assert not os.path.exists(path) and not os.path.exists(board)
+    assert not os.path.exists(os.path.dirname(path))  # the last bus leaves no channel directory
     with pytest.raises(can.CanOperationError):
         bus.send(can.Message(arbitration_id=1))
 
