@@ -16,7 +16,14 @@ Terms (plant iteration k publishes feedback k and applies the command stamped k-
   with the malformed frames;
 - missing: a period with no new frame: in lockstep, the due stamp had not arrived when the plant
   stepped; in real time, no new frame arrived during the period. A period whose frame is missing
-  and that later arrives late counts in both.
+  and that later arrives late counts in both. In real time the 20 ms ServoPulse windows close at
+  iterations k % 20 == 11, half a period away from where a pulse stamped 20 m nominally arrives
+  (iteration 20 m + 1 plus the PC104 -> Atmega chain's 1-3 ms): with the window closing at
+  20 m + 1, as in lockstep, an ordinary 1 ms jitter of that chain put a pulse now before, now after
+  the boundary, i.e. an empty window next to a double one (measured: 7-11 % "missing" pulses
+  while every pulse arrived within 3 ms). An RC servo's frame is set by its pulse train, not by a
+  clock of its own, so a window phase-locked half a period off the pulses is what it sees. The
+  1 ms DcMotorCmd keeps the strict rule: a tick stepped without a new command is a miss.
 
 Watchdog: at the ``trip_after``-th consecutive missing period the plant puts the actuators in
 their safe state; the next accepted frame clears it (recovery). The trip time is counted from the
@@ -31,7 +38,8 @@ deliberately:
   3 ms of a stale duty moves a leg joint by a few mrad (2 rad/s x 3 ms = 6 mrad): harmless.
   Safe state: brake (H-bridge shorts the motor: damped, the robot sinks slowly instead of
   dropping), or coast by option (H-bridge open, as with Enable = 0).
-- ServoPulse: trip at the 3rd missing 20 ms period: 60 ms after the last pulse was due. An RC
+- ServoPulse: trip at the 3rd missing 20 ms period: 60 ms after the last pulse was due (real time:
+  60-70 ms, the windows' half-period phase). An RC
   servo already keeps its last pulse between slots and one lost pulse is normal on a 50 Hz link;
   60 ms without pulses means the servo controller is gone. Safe state: hold (a digital servo holds its last position), or limp by
   option (an analog servo without pulses lets go).
@@ -96,6 +104,7 @@ class RateMonitor:
     trip_after: int
     by_stamp: bool = True
     late_slack: int = 0
+    phase: int = 0             # real time: periods close at iterations k with (k - 1 - phase) % period == 0
     counters: RateCounters = field(default_factory=RateCounters)
     last_stamp: int = -1
     armed: bool = False
@@ -134,8 +143,8 @@ class RateMonitor:
         return True
 
     def is_due(self, tick: int) -> bool:
-        """Whether iteration `tick` closes a period (stamp tick-1 starts one)."""
-        return tick >= 1 and (tick - 1) % self.period_ticks == 0
+        """Whether iteration `tick` closes a period (stamp tick-1 starts one; shifted by `phase`)."""
+        return tick >= 1 and (tick - 1 - self.phase) % self.period_ticks == 0
 
     def has_due(self, tick: int) -> bool:
         """Lockstep: whether the frame due at iteration `tick` (stamp tick-1) has been accepted."""
@@ -180,9 +189,11 @@ def dc_monitor(lockstep: bool, trip_after: int = DC_TRIP_PERIODS) -> RateMonitor
 
 
 def servo_monitor(lockstep: bool, trip_after: int = SERVO_TRIP_PERIODS) -> RateMonitor:
-    """The ServoPulse monitor: due every 20 ms; in real time one period of phase slack."""
+    """The ServoPulse monitor: due every 20 ms; in real time one period of phase slack, and its
+    20 ms windows close half a period away from where pulses nominally arrive (see the module doc)."""
     return RateMonitor("ServoPulse", SERVO_PERIOD_TICKS, trip_after, by_stamp=lockstep,
-                       late_slack=0 if lockstep else SERVO_PERIOD_TICKS)
+                       late_slack=0 if lockstep else SERVO_PERIOD_TICKS,
+                       phase=0 if lockstep else SERVO_PERIOD_TICKS // 2)
 
 
 def saturate16(n: int) -> int:

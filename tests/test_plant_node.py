@@ -452,6 +452,25 @@ def test_vanished_firmware_costs_one_timeout_not_a_hang(channel: str, tmp_path: 
     assert run.log["dc_safe"][100 + DC_TRIP_PERIODS] == 2 and run.log["dc_safe"][100 + DC_TRIP_PERIODS - 1] == 0
 
 
+def test_real_time_servo_windows_tolerate_the_chains_jitter_but_trip_when_pulses_stop() -> None:
+    # pulses stamped 20 m (m < 20) arrive 1-3 ticks later (PC104 -> Atmega chain jitter): none is
+    # missing; then they stop: the 3rd empty window trips the watchdog 60-70 ms after the last one
+    mon = servo_monitor(lockstep=False)
+    rng = np.random.default_rng(3)
+    arrivals = {20 * m + int(rng.integers(1, 4)): 20 * m for m in range(20)}
+    trip_at, missing_while_sent = None, None
+    for k in range(1, 600):
+        if k in arrivals:
+            assert mon.offer(arrivals[k], k)
+        mon.end_of_period(k)
+        if k == max(arrivals):
+            missing_while_sent = mon.counters.missing
+        if mon.take_transition() == "tripped":
+            trip_at = k
+    assert missing_while_sent == 0 and mon.counters.late == 0
+    assert trip_at is not None and 60 <= trip_at - max(arrivals) <= 70
+
+
 # --- real time -------------------------------------------------------------------------------------
 
 @pytest.mark.slow
