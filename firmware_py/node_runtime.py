@@ -127,6 +127,22 @@ def loop_summary(codec: Any, timer: ComputeTimer, stop: StopFlag) -> dict[str, A
             **timer.summary()}
 
 
+def acceptance_filters(codec: Any, node: str) -> list[dict[str, Any]]:
+    """python-can filters that pass exactly the DBC messages `node` is a receiver of.
+
+    A CAN controller's acceptance filter: the node never wakes for the rest of the bus. Where
+    the interface filters below the node (SocketCAN in the kernel; the embedded bus at the
+    sender) that saves the node's CPU for each frame it does not need: for the Atmega, about
+    4 of every 5 frames of a 1 ms tick. Frames with IDs the DBC does not define are then not seen
+    (and not counted) by the node, as on a filtered controller."""
+    out = []
+    for m in codec.db.messages:
+        if node in (m.receivers or ()):
+            out.append({"can_id": m.frame_id, "can_mask": 0x1FFFFFFF if m.is_extended_frame else 0x7FF,
+                        "extended": bool(m.is_extended_frame)})
+    return out
+
+
 def write_summary(path: str | Path | None, summary: dict[str, Any]) -> None:
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)

@@ -152,3 +152,16 @@ def test_atmega_answers_each_target_with_pulses_of_the_same_tick(channel):
         th.join(timeout=5)
         bus.shutdown()
         pc.shutdown()
+
+
+def test_atmega_acceptance_filter_passes_what_the_dbc_sends_it_and_nothing_else(channel: str) -> None:
+    from firmware_py.node_runtime import acceptance_filters
+    codec = Codec()
+    bus = open_bus(BusSpec(channel=channel), can_filters=acceptance_filters(codec, "ATMEGA"))
+    try:
+        passed = {m.name for m in codec.db.messages
+                  if bus._matches_filters(can.Message(arbitration_id=m.frame_id, is_extended_id=False))}
+    finally:
+        bus.shutdown()
+    assert {"UpperBodyTarget", "SimTick"} <= passed
+    assert not passed & {"EncoderFeedback", "FsrFeedback", "ImuFeedback", "DcMotorCmd", "ServoPulse"}

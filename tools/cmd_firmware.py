@@ -46,6 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--log", type=Path, metavar="DIR", help="write <node>.npz per-tick logs into DIR")
     p.add_argument("--summary-dir", type=Path, metavar="DIR", help="write <node>_summary.json into DIR")
+    p.add_argument("--receive-all", action="store_true",
+                   help="the Atmega receives every frame on the bus (default: an acceptance filter "
+                        "passes only the messages the DBC names it a receiver of)")
     add_controller_arguments(p)
     add_bus_arguments(p)
     p.set_defaults(func=main)
@@ -100,13 +103,20 @@ def main(args: argparse.Namespace) -> int:
             extra += ["--log", str(args.log)]
         if args.summary_dir:
             extra += ["--summary-dir", str(args.summary_dir)]
+        if args.receive_all:
+            extra.append("--receive-all")
         procs = [subprocess.Popen(base + ["--node", n] + extra) for n in ("pc104", "atmega")]
         try:
             return max(p.wait() for p in procs)
         except KeyboardInterrupt:
             return max(p.wait() for p in procs)
     spec = spec_from_args(args)
-    bus = open_bus(spec)
+    if args.node == "atmega" and not args.receive_all:
+        from bus.codec import Codec
+        from firmware_py.node_runtime import acceptance_filters
+        bus = open_bus(spec, can_filters=acceptance_filters(Codec(), "ATMEGA"))
+    else:
+        bus = open_bus(spec)
     logp, sump = _paths(args, args.node)
     try:
         if args.node == "pc104":
