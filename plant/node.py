@@ -207,31 +207,33 @@ class GroundTruthLog:
         "dc_safe": (1, np.int8), "servo_pulse_us": (16, np.float32), "servo_safe": (1, np.int8),
         "board_angle": (1, np.float32), "base_ang_vel": (3, np.float32),
     }
-    CHUNK = 4096
+    CHUNK = 1024
 
     def __init__(self) -> None:
         self._chunks: list[dict[str, np.ndarray]] = []
-        self._cur: dict[str, np.ndarray] | None = None
-        self._i = self.CHUNK
+        self._rows: list[tuple] = []
         self.rows = 0
 
-    def row(self) -> tuple[dict[str, np.ndarray], int]:
-        """The chunk arrays and the index to fill for the next row."""
-        if self._i >= self.CHUNK:
-            self._cur = {k: np.zeros((self.CHUNK, w) if w > 1 else self.CHUNK, dtype=dt)
-                         for k, (w, dt) in self.FIELDS.items()}
-            self._chunks.append(self._cur)
-            self._i = 0
-        i = self._i
-        self._i += 1
+    def append(self, row: tuple) -> None:
+        """One row: the FIELDS' values in their order (scalars, or arrays the caller does not
+        modify afterwards). Rows are kept as tuples and stacked into typed arrays CHUNK at a time:
+        one numpy assignment per field and row cost ~30 us a tick, this ~10 us."""
+        self._rows.append(row)
         self.rows += 1
-        assert self._cur is not None
-        return self._cur, i
+        if len(self._rows) >= self.CHUNK:
+            self._stack()
+
+    def _stack(self) -> None:
+        if self._rows:
+            cols = zip(*self._rows)
+            self._chunks.append({k: np.asarray(c, dtype=dt) for (k, (_w, dt)), c in zip(self.FIELDS.items(), cols)})
+            self._rows = []
 
     def arrays(self) -> dict[str, np.ndarray]:
+        self._stack()
         if not self._chunks:
             return {k: np.zeros((0, w) if w > 1 else 0, dtype=dt) for k, (w, dt) in self.FIELDS.items()}
-        return {k: np.concatenate([c[k] for c in self._chunks])[:self.rows] for k in self.FIELDS}
+        return {k: np.concatenate([c[k] for c in self._chunks]) for k in self.FIELDS}
 
     def save(self, path: Path, meta: dict[str, Any]) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -493,31 +495,13 @@ class PlantNode:
     def _record(self, k: int, gt: Any, sensors: tuple[np.ndarray, ...]) -> None:
         if self.log is None:
             return
-        c, i = self.log.row()
         enc, fsr, gyro, acc = sensors
-        c["tick"][i] = k
-        c["t"][i] = k * self.hw.DT
-        c["zmp_xy"][i] = gt.zmp_xy
-        c["yaw_moment"][i] = gt.yaw_moment
-        c["grf"][i] = gt.grf
-        c["base_pos"][i] = gt.base_pos
-        c["base_rpy"][i] = gt.base_rpy
-        c["base_vel"][i] = np.asarray(gt.base_vel).reshape(-1)[:3]
-        c["fell"][i] = bool(gt.fell)
-        c["fsr_force_true"][i] = gt.fsr_force_true
-        c["leg_q"][i] = gt.leg_q
-        c["upper_q"][i] = gt.upper_q
-        c["encoders"][i] = enc
-        c["fsr_adc"][i] = fsr
-        c["gyro"][i] = gyro
-        c["accel"][i] = acc
-        c["dc_duty"][i] = self.duty
-        c["dc_enable"][i] = self.enable
-        c["dc_safe"][i] = self._dc_safe_code
-        c["servo_pulse_us"][i] = self.pulses
-        c["servo_safe"][i] = self._servo_safe_code
-        c["board_angle"][i] = getattr(gt, "board_angle", 0.0)
-        c["base_ang_vel"][i] = getattr(gt, "base_ang_vel", (0.0, 0.0, 0.0))
+        self.log.append((   # GroundTruthLog.FIELDS order; every array here is a fresh one per tick
+            k, k * self.hw.DT, gt.zmp_xy, gt.yaw_moment, gt.grf, gt.base_pos, gt.base_rpy,
+            np.asarray(gt.base_vel).reshape(-1)[:3], bool(gt.fell), gt.fsr_force_true, gt.leg_q,
+            gt.upper_q, enc, fsr, gyro, acc, self.duty, self.enable, self._dc_safe_code, self.pulses,
+            self._servo_safe_code, getattr(gt, "board_angle", 0.0),
+            getattr(gt, "base_ang_vel", (0.0, 0.0, 0.0))))
 
     def _iteration(self, k: int) -> None:
         """Publish feedback k, status, apply the commands for [k, k+1], log, step."""

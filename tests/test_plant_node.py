@@ -100,6 +100,34 @@ def test_unarmed_monitor_counts_nothing() -> None:
     assert mon.counters.missing == 0 and not mon.tripped
 
 
+def test_log_rows_keep_their_values_the_hardware_hands_out_fresh_arrays() -> None:
+    # GroundTruthLog keeps each tick's arrays by reference until it stacks a chunk: the hardware
+    # must not hand out views of buffers it reuses, and the log must give back what went in
+    from plant.hardware import PlantConfig, PlantHardware
+    from plant.node import GroundTruthLog
+    hw = PlantHardware(PlantConfig(seed=0))
+    try:
+        log, kept = GroundTruthLog(), []
+        for k in range(GroundTruthLog.CHUNK + 7):
+            gt = hw.ground_truth()
+            gyro, acc = hw.read_imu()
+            row = (k, k * hw.DT, gt.zmp_xy, gt.yaw_moment, gt.grf, gt.base_pos, gt.base_rpy,
+                   np.asarray(gt.base_vel).reshape(-1)[:3], bool(gt.fell), gt.fsr_force_true, gt.leg_q,
+                   gt.upper_q, hw.read_encoders(), hw.read_fsr_adc(), gyro, acc, np.zeros(12), True, 0,
+                   np.full(16, 1500.0), 0, 0.0, (0.0, 0.0, 0.0))
+            log.append(row)
+            kept.append([np.array(v, dtype=float, copy=True) for v in row])
+            hw.set_dc_duty(np.full(12, 0.05 * np.sin(k / 50)))
+            hw.step()
+        got = log.arrays()
+    finally:
+        hw.close()
+    for i, name in enumerate(GroundTruthLog.FIELDS):
+        want = np.array([r[i] for r in kept])
+        assert np.allclose(got[name].astype(float), want.reshape(got[name].shape), atol=1e-4, equal_nan=True), name
+    assert np.ptp(got["leg_q"][:, 2]) > 0 and np.ptp(got["fsr_adc"].astype(float)) > 0   # the values moved
+
+
 def test_fast_frame_writer_is_byte_for_byte_cantools() -> None:
     from plant.node import _Writer
     codec = Codec()
