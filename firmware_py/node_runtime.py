@@ -53,12 +53,17 @@ class ComputeTimer:
         self._n = 0
         self._all: list[float] = []
         self._t0 = 0.0
+        self._cpu0: float | None = None   # process CPU time at the first period's start ...
+        self._cpu1 = 0.0                   # ... and at the last one's end
 
     def start(self) -> None:
+        if self._cpu0 is None:
+            self._cpu0 = time.process_time()
         self._t0 = time.perf_counter()
 
     def stop(self) -> float:
         dt = time.perf_counter() - self._t0
+        self._cpu1 = time.process_time()
         self._buf[self._n % len(self._buf)] = dt
         self._n += 1
         self._all.append(dt)
@@ -80,10 +85,14 @@ class ComputeTimer:
         return val * 1e6
 
     def summary(self) -> dict[str, float]:
+        """Compute time p50/p99 and ``loop_cpu_s``: the process's CPU time from the start of its
+        first period to the end of its last (receiving, decoding, computing, sending; start-up and
+        writing the log at the end excluded)."""
         if not self._all:
-            return {"compute_p50_us": 0.0, "compute_p99_us": 0.0}
+            return {"compute_p50_us": 0.0, "compute_p99_us": 0.0, "loop_cpu_s": 0.0}
         v = np.asarray(self._all)
-        return {"compute_p50_us": float(np.median(v) * 1e6), "compute_p99_us": float(np.percentile(v, 99) * 1e6)}
+        return {"compute_p50_us": float(np.median(v) * 1e6), "compute_p99_us": float(np.percentile(v, 99) * 1e6),
+                "loop_cpu_s": self._cpu1 - (self._cpu0 or 0.0)}
 
 
 class RunLog:

@@ -80,6 +80,9 @@ def main(args: argparse.Namespace) -> int:
                               compensation=args.compensation, arm_swing=args.arm_swing, wall_s=result.wall_s,
                               frames_total=result.frames, judged_from_s=sc.judged_from_s(),
                               walking=sc.motion == "walk")
+    ticks = round(metrics["sim_s"] * 1000)
+    if ticks:
+        metrics["cpu_per_tick_us"]["recorder"] = result.recorder_cpu_s / ticks * 1e6
     metrics["interrupted"] = result.interrupted
     metrics["trace"] = str(result.trace)
     metrics["returncodes"] = result.returncodes

@@ -68,6 +68,7 @@ class TraceRecorder:
         self._thread = threading.Thread(target=self._loop, name="trace-recorder", daemon=True)
         self._frame_time: dict[tuple[int, bool, bool, bool], float] = {}
         self._channels: dict = {}
+        self.cpu_s = 0.0             # CPU time of the recorder thread (reading, stamping, writing)
 
     def start(self) -> "TraceRecorder":
         self._thread.start()
@@ -89,18 +90,22 @@ class TraceRecorder:
         leaves the CPU to the plant and the firmware on a 2-core machine. From tick 1 on (see
         below). Real time: every frame at once (its receive timestamp is the trace's)."""
         recv = self.bus.recv
-        while not self._stop.is_set():
-            msg = recv(timeout=0.05)
-            if msg is None:
-                continue
-            self.on_frame(msg)
-            # not before tick 1: until then INIT announcements (Tick 0, any sender) and the first
-            # SimTick race, and a batch read round-robin across senders would slot an INIT frame
-            # sent before SimTick(0) into tick 0 (a "repeated" status in the trace check)
-            if self.batch_s > 0 and self.tick >= 1:
-                while (msg := recv(timeout=0)) is not None:
-                    self.on_frame(msg)
-                self._stop.wait(self.batch_s)
+        cpu0 = time.thread_time()
+        try:
+            while not self._stop.is_set():
+                msg = recv(timeout=0.05)
+                if msg is None:
+                    continue
+                self.on_frame(msg)
+                # not before tick 1: until then INIT announcements (Tick 0, any sender) and the first
+                # SimTick race, and a batch read round-robin across senders would slot an INIT frame
+                # sent before SimTick(0) into tick 0 (a "repeated" status in the trace check)
+                if self.batch_s > 0 and self.tick >= 1:
+                    while (msg := recv(timeout=0)) is not None:
+                        self.on_frame(msg)
+                    self._stop.wait(self.batch_s)
+        finally:
+            self.cpu_s = time.thread_time() - cpu0
 
     def _channel(self, channel):  # type: ignore[no-untyped-def]
         """The frame's channel as the trace writers take it: python-can's BLF/ASC writers turn a

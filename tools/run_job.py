@@ -55,6 +55,7 @@ class RunResult:
     trace: Path
     frames: int
     sim_s: float
+    recorder_cpu_s: float = 0.0
 
 
 def _unique_channel() -> str:
@@ -151,7 +152,7 @@ class Job:
                 signal.signal(sig, handler)
         wall = time.monotonic() - t0
         return RunResult(out, wall, interrupted, {n: p.returncode for n, p in self.procs.items()},
-                         trace, rec.frames, max(rec.tick, 0) * 1e-3)
+                         trace, rec.frames, max(rec.tick, 0) * 1e-3, rec.cpu_s)
 
     def _wait_nodes_up(self, rec: TraceRecorder) -> None:
         """Wait until both firmware nodes have put a status frame on the bus."""

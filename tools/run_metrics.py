@@ -218,4 +218,9 @@ def compute_metrics(out: Path, *, scenario: str, controller: str, mode: str, com
     }
     m["compute_us"] = {"pc104_p50": s104.get("compute_p50_us"), "pc104_p99": s104.get("compute_p99_us"),
                        "plant_step_p50": ps.get("step_p50_us")}
+    # where a run's CPU goes, per 1 ms tick and process (loops only, start-up excluded)
+    m["cpu_per_tick_us"] = {"plant": ps.get("cpu_per_tick_us")}
+    for node, s in (("pc104", s104), ("atmega", satm)):
+        if ticks and s.get("loop_cpu_s") is not None:
+            m["cpu_per_tick_us"][node] = float(s["loop_cpu_s"]) / ticks * 1e6
     return m
