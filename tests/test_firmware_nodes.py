@@ -154,14 +154,19 @@ def test_atmega_answers_each_target_with_pulses_of_the_same_tick(channel):
         pc.shutdown()
 
 
-def test_atmega_acceptance_filter_passes_what_the_dbc_sends_it_and_nothing_else(channel: str) -> None:
+def test_acceptance_filters_pass_what_the_dbc_sends_a_node_and_nothing_else(channel: str) -> None:
     from firmware_py.node_runtime import acceptance_filters
     codec = Codec()
-    bus = open_bus(BusSpec(channel=channel), can_filters=acceptance_filters(codec, "ATMEGA"))
-    try:
-        passed = {m.name for m in codec.db.messages
-                  if bus._matches_filters(can.Message(arbitration_id=m.frame_id, is_extended_id=False))}
-    finally:
-        bus.shutdown()
-    assert {"UpperBodyTarget", "SimTick"} <= passed
-    assert not passed & {"EncoderFeedback", "FsrFeedback", "ImuFeedback", "DcMotorCmd", "ServoPulse"}
+
+    def passed(node: str) -> set[str]:
+        bus = open_bus(BusSpec(channel=channel), can_filters=acceptance_filters(codec, node))
+        try:
+            return {m.name for m in codec.db.messages
+                    if bus._matches_filters(can.Message(arbitration_id=m.frame_id, is_extended_id=False))}
+        finally:
+            bus.shutdown()
+    atmega, pc104 = passed("ATMEGA"), passed("PC104")
+    assert {"UpperBodyTarget", "SimTick"} <= atmega
+    assert not atmega & {"EncoderFeedback", "FsrFeedback", "ImuFeedback", "DcMotorCmd", "ServoPulse"}
+    assert {"SimTick", "EncoderFeedback", "FsrFeedback", "ImuFeedback"} <= pc104
+    assert not pc104 & {"SimGroundTruth", "ServoPulse", "DcMotorCmd"}   # no firmware sees ground truth

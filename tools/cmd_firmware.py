@@ -47,8 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--log", type=Path, metavar="DIR", help="write <node>.npz per-tick logs into DIR")
     p.add_argument("--summary-dir", type=Path, metavar="DIR", help="write <node>_summary.json into DIR")
     p.add_argument("--receive-all", action="store_true",
-                   help="the Atmega receives every frame on the bus (default: an acceptance filter "
-                        "passes only the messages the DBC names it a receiver of)")
+                   help="the node receives (and counts) every frame on the bus; default: an acceptance "
+                        "filter passes only the messages the DBC names it a receiver of, as a CAN "
+                        "controller's filter does")
     add_controller_arguments(p)
     add_bus_arguments(p)
     p.set_defaults(func=main)
@@ -111,12 +112,12 @@ def main(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             return max(p.wait() for p in procs)
     spec = spec_from_args(args)
-    if args.node == "atmega" and not args.receive_all:
+    if args.receive_all:
+        bus = open_bus(spec)
+    else:
         from bus.codec import Codec
         from firmware_py.node_runtime import acceptance_filters
-        bus = open_bus(spec, can_filters=acceptance_filters(Codec(), "ATMEGA"))
-    else:
-        bus = open_bus(spec)
+        bus = open_bus(spec, can_filters=acceptance_filters(Codec(), args.node.upper()))
     logp, sump = _paths(args, args.node)
     try:
         if args.node == "pc104":
