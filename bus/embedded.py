@@ -53,13 +53,16 @@ Delivery rules (tested in tests/test_embedded_bus*.py):
   already in flight is still filtered by the receiver, so nothing that passes is lost.
   ``filter_at_sender=False`` keeps the old receiver-only filtering.
 
-Latency (benchmarks/bus_throughput.py): one frame costs about 16-35 us one-way at p50 on this
-2-core VM; the tail is not the bus: with both sides SCHED_FIFO, a receiver's p99 follows the
-hypervisor (vCPU stalls of 1-5 ms, visible as steal time, and as the same lateness of the sender's
-own timer wake-ups), and without SCHED_FIFO the other processes' CPU use (runqueue wait). The
-opt-in ``spin_us`` (python-can config key ``spin_us``) makes ``recv()`` poll for that long before
-it sleeps: it saves the epoll wake-up of a sleeping process (~10 us at p50) only for frames that
-arrive within the spin, burns the core meanwhile, and is capped at 1 ms; the nodes leave it off.
+Latency (benchmarks/bus_throughput.py, this 2-core VM, 5 kHz, both sides SCHED_FIFO): p50 27-31
+us one-way, p99 65-180 us in runs where the machine did not stall. The tail is not the bus, and
+the script shows where it comes from: without SCHED_FIFO, runqueue wait behind other processes
+(75-90 % of the late frames; other hurohil nodes run SCHED_FIFO); with it, stalls of the VM that
+delay the sender's own timer wake-ups just as much (1-5 ms, steal time); garbage collection never
+ran in the loops. The opt-in ``spin_us`` (python-can config key ``spin_us``, capped at 1 ms)
+makes ``recv()`` poll for that long before it sleeps in epoll: it only helps frames that arrive
+within the spin, and costs the core meanwhile (spin 100 us at 5 kHz: the same p99 at 4x the CPU;
+a spin longer than the frame period, i.e. never sleeping: p50 -10 us, but at SCHED_FIFO it runs
+into the kernel's RT throttling and other real-time nodes, p99 up to 40 ms). The nodes leave it off.
 """
 from __future__ import annotations
 

@@ -457,6 +457,25 @@ def test_torn_or_foreign_filter_board_means_send_everything(cfg, channel):
         assert [bytes(m.data) for m in got] == [b"b"]  # python-can's filters still ran at rx
 
 
+def test_spin_us_receives_frames_and_still_times_out(cfg, peers):
+    """The opt-in spin polls before sleeping: frames still arrive in order, timeouts still hold."""
+    with can.Bus(spin_us="200", **cfg) as bus:  # a string, as python-can config files give it
+        assert bus._spin_s == pytest.approx(200e-6)
+        child = peers(cfg)
+        _wait_embedded(bus, child)
+        t0 = time.monotonic()
+        assert bus.recv(timeout=0.05) is None
+        assert 0.045 <= time.monotonic() - t0 < 1.0
+        fut = recv_n_in_thread(bus, 300)
+        frames = numbered(0x600, 300)
+        child.send(frames)
+        assert [bytes(m.data) for m in fut.result()] == [bytes(m.data) for m in frames]
+    with can.Bus(spin_us=10 ** 9, **cfg) as capped:
+        assert capped._spin_s == pytest.approx(1e-3)  # bounded: never a busy loop
+    with pytest.raises(EmbeddedBusError, match="bad spin_us"):
+        can.Bus(spin_us="fast", **cfg)
+
+
 def test_own_messages_off_by_default_on_with_receive_own_messages(cfg, peers):
     msg = can.Message(arbitration_id=0x42, is_extended_id=False, is_fd=True, bitrate_switch=True, data=bytes(range(12)))
     with can.Bus(**cfg) as quiet, can.Bus(receive_own_messages=True, **cfg) as echo:
