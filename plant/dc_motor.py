@@ -12,6 +12,8 @@ child link's inertia about the joint axis (see world.py for why that is the stab
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from plant.params import DcParams
@@ -25,25 +27,43 @@ class DcMotorBank:
     def __init__(self, p: DcParams) -> None:
         self.p = p
         n = len(p.kt)
-        self.duty = np.zeros(n)
+        self._n = n
+        self._duty = [0.0] * n          # plain floats: the per-tick path reads them
+        self._volt = [0.0] * n
+        self._vs = p.v_supply.tolist()
         self.mode = RUN
-        self.current = np.zeros(n)
+        self._cur: list[float] | np.ndarray = [0.0] * n
         # precomputed per-joint constants
         self._tq_per_a = p.n * p.eta * p.kt          # N m per A at the joint
         self._emf = p.ke * p.n                       # V per joint rad/s
         self._i_lo, self._tau_lo = -p.i_max, -p.tau_max
         # the same per joint as plain floats, for torque_list (the per-tick path)
-        self._f = list(zip(p.v_supply.tolist(), self._emf.tolist(), p.r.tolist(), self._i_lo.tolist(),
+        self._f = list(zip(self._emf.tolist(), p.r.tolist(), self._i_lo.tolist(),
                            p.i_max.tolist(), self._tq_per_a.tolist(), self._tau_lo.tolist(), p.tau_max.tolist()))
 
+    @property
+    def duty(self) -> np.ndarray:
+        """(n,) the duty held now, clipped to -1..1."""
+        return np.array(self._duty)
+
+    @property
+    def current(self) -> np.ndarray:
+        """(n,) A, winding currents of the last torque computation."""
+        return np.array(self._cur, dtype=float)
+
     def set_duty(self, duty: np.ndarray, enable: bool = True) -> None:
-        """Duty -1..1 per joint (clipped); enable=False opens the bridges (coast)."""
-        d = np.asarray(duty, dtype=float)
-        if d.shape != self.duty.shape:
-            raise ValueError(f"duty must have shape {self.duty.shape}, got {d.shape}")
-        if not np.isfinite(d).all():
-            d = np.nan_to_num(d, nan=0.0)
-        self.duty = np.minimum(np.maximum(d, -1.0), 1.0)
+        """Duty -1..1 per joint (clipped, NaN -> 0); enable=False opens the bridges (coast)."""
+        if isinstance(duty, np.ndarray) and duty.ndim == 1 and duty.dtype.kind == "f":
+            d = duty.tolist()                   # the per-tick path: one conversion, then floats
+        else:
+            d = np.asarray(duty, dtype=float)
+            if d.ndim != 1:
+                raise ValueError(f"duty must have shape ({self._n},), got {d.shape}")
+            d = d.tolist()
+        if len(d) != self._n:
+            raise ValueError(f"duty must have shape ({self._n},), got ({len(d)},)")
+        self._duty = d = [0.0 if x != x else (1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)) for x in d]
+        self._volt = [x * vs for x, vs in zip(d, self._vs)]     # V = duty * V_supply, held with the duty
         self.mode = RUN if enable else COAST
 
     def set_safe(self, mode: str) -> None:
@@ -59,30 +79,28 @@ class DcMotorBank:
         """Joint torques (N m) for joint velocities omega (rad/s) in the current mode."""
         p = self.p
         if self.mode == COAST:
-            self.current = np.zeros_like(omega)
-            return self.current
+            self._cur = np.zeros_like(omega)
+            return self._cur.copy()
         v = self.duty * p.v_supply if self.mode == RUN else 0.0
         i = np.minimum(np.maximum((v - self._emf * omega) / p.r, self._i_lo), p.i_max)   # np.clip is slower
-        self.current = i
+        self._cur = i
         return np.minimum(np.maximum(self._tq_per_a * i, self._tau_lo), p.tau_max)
 
     def torque_list(self, omega: list[float]) -> list[float]:
         """torque() on plain floats, element by element in the same operation order (same
         numbers): at 12 joints numpy's per-call overhead was most of the cost."""
         if self.mode == COAST:
-            self.current = np.zeros(len(omega))
+            self._cur = [0.0] * len(omega)
             return [0.0] * len(omega)
-        run = self.mode == RUN
+        volt = self._volt if self.mode == RUN else [0.0] * len(omega)     # BRAKE: windings shorted
         cur, out = [], []
-        for d, w, (vs, emf, r, ilo, ihi, tqa, tlo, thi) in zip(self.duty.tolist(), omega, self._f):
-            i = ((d * vs if run else 0.0) - emf * w) / r
-            i = ilo if i < ilo else i           # np.minimum(np.maximum(x, lo), hi), NaN kept
-            i = ihi if i > ihi else i
+        for v, w, (emf, r, ilo, ihi, tqa, tlo, thi) in zip(volt, omega, self._f):
+            i = (v - emf * w) / r
+            i = ilo if i < ilo else (ihi if i > ihi else i)   # np.minimum(np.maximum(x, lo), hi), NaN kept
             t = tqa * i
-            t = thi if t > thi else (tlo if t < tlo else t)
             cur.append(i)
-            out.append(t)
-        self.current = np.array(cur)
+            out.append(thi if t > thi else (tlo if t < tlo else t))
+        self._cur = cur
         return out
 
 
@@ -91,7 +109,13 @@ class Encoder:
 
     def __init__(self, counts_per_rev: np.ndarray) -> None:
         self.rad_per_count = 2 * np.pi / np.asarray(counts_per_rev, dtype=float)
+        self._step = self.rad_per_count.tolist()
 
     def read(self, q: np.ndarray) -> np.ndarray:
         """Joint angle (rad) as the encoder counter reports it (homed at q = 0)."""
         return np.floor(q / self.rad_per_count + 0.5) * self.rad_per_count
+
+    def read_list(self, q: list[float]) -> list[float]:
+        """read() on plain floats, the same operations (same numbers)."""
+        floor = math.floor
+        return [floor(x / s + 0.5) * s for x, s in zip(q, self._step)]

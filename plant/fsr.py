@@ -1,6 +1,6 @@
 """FSR board: 8 Interlink 400-series pads -> voltage dividers -> 10-bit ADC counts.
 
-Chain per pad (force F in N on the pad, from the pad's fixed-joint reaction):
+Chain per pad (force F in N on the pad, its sphere's contact force along the sole normal):
     F_eff = gain_i * F * (1 + h * s_i)           part-to-part gain (+-6 %), hysteresis branch s_i
     F_eff = f_sat * tanh(F_eff / f_sat)          film saturation (soft)
     G     = (F_eff / 1 N)^n / R_1N + 1 / R_open  conductance, Interlink power law (R ~ F^-n)
@@ -46,7 +46,7 @@ class FsrBoard:
         """Advance the hysteresis state with this tick's true pad forces (N)."""
         band = self.p.hysteresis_band_n
         s, last = self.s, self._f_last
-        for i, f in enumerate(force_n.tolist()):      # 8 floats: plain Python beats numpy calls here
+        for i, f in enumerate(_floats(force_n)):      # 8 floats: plain Python beats numpy calls here
             f = f if f > 0.0 else 0.0
             v = s[i] - (f - last[i]) / band
             s[i] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
@@ -58,13 +58,36 @@ class FsrBoard:
         fsat, ex, g1, g0, rm = p.f_sat, p.exponent, 1.0 / p.r_at_1n, 1.0 / p.r_open, p.divider
         amax, h, sig = p.adc_max, p.hysteresis, p.noise_counts
         out = []
-        for f, gain, s, n in zip(force_n.tolist(), self._gain, self.s, self._noise.next().tolist()):
+        for f, gain, s, n in zip(_floats(force_n), self._gain, self.s, self._noise.next_list()):
             f = (f if f > 0.0 else 0.0) * gain * (1.0 + h * s)
             fs = fsat * math.tanh(f / fsat)
             rg = rm * (fs ** ex * g1 + g0)
             c = round(rg / (1.0 + rg) * amax + sig * n)
             out.append(0 if c < 0 else (amax if c > amax else c))
         return np.array(out, dtype=np.int64)
+
+    def sample(self, force_n: list[float]) -> list[int]:
+        """update() then counts() in one pass over plain floats (the per-tick path; same numbers)."""
+        p = self.p
+        band = p.hysteresis_band_n
+        fsat, ex, g1, g0, rm = p.f_sat, p.exponent, 1.0 / p.r_at_1n, 1.0 / p.r_open, p.divider
+        amax, h, sig = p.adc_max, p.hysteresis, p.noise_counts
+        s, last, tanh = self.s, self._f_last, math.tanh
+        out = []
+        for i, (f, gain, n) in enumerate(zip(force_n, self._gain, self._noise.next_list())):
+            f = f if f > 0.0 else 0.0
+            v = s[i] - (f - last[i]) / band
+            si = s[i] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+            last[i] = f
+            fs = fsat * tanh(f * gain * (1.0 + h * si) / fsat)
+            rg = rm * (fs ** ex * g1 + g0)
+            c = round(rg / (1.0 + rg) * amax + sig * n)
+            out.append(0 if c < 0 else (amax if c > amax else c))
+        return out
+
+
+def _floats(x) -> list[float]:
+    return x.tolist() if isinstance(x, np.ndarray) else list(x)
 
 
 def divider_fraction(f_eff: np.ndarray, p: FsrParams) -> np.ndarray:

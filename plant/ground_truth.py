@@ -6,8 +6,10 @@ points, normal force along the feet-frame z), expressed in the feet frame of
 feet's x/y axes, z normal to the soles. The yaw moment is the ground reaction moment about the
 feet-frame z axis through the ZMP (normal and friction forces of every contact point): the
 free moment the arm swing of seed 000 tries to cancel.
-Fall: latched once a link other than the feet and pads touches the ground, the pelvis drops
-below FALL_HEIGHT, or the pelvis tilts past FALL_TILT.
+Fall: latched once a link other than the feet (sole plate and pads) touches the ground, the
+pelvis drops below FALL_HEIGHT, or the pelvis tilts past FALL_TILT.
+measure() reuses what World.read() fetched after the last step (contact points, foot link
+states): no second contact query per tick.
 """
 from __future__ import annotations
 
@@ -40,9 +42,9 @@ class GroundTruth:
 
 
 def feet_frame(world) -> tuple[np.ndarray, np.ndarray]:
-    """(origin, rotation world<-feet) of the feet frame."""
-    pl, rl = world.link_frame(world.feet[0])
-    pr, rr = world.link_frame(world.feet[1])
+    """(origin, rotation world<-feet) of the feet frame, queried now."""
+    pl, rl = world.sole_frame(0)
+    pr, rr = world.sole_frame(1)
     z = rl[:, 2] + rr[:, 2]
     z /= np.linalg.norm(z)
     x = rl[:, 0] + rr[:, 0]
@@ -68,17 +70,17 @@ def contacts(world) -> tuple[np.ndarray, np.ndarray, list[int]]:
 
 
 def contact_links(world) -> list[int]:
-    """Robot link of every robot-ground contact point (cheap: no forces, no numpy)."""
-    return [cp[3] for g in world.ground_ids for cp in pb.getContactPoints(world.robot, g, physicsClientId=world.cid)]
+    """Robot link of every robot-ground contact point at the last World.read() (no query)."""
+    return [cp[3] for cp in world.contacts]
 
 
 def touched_ground(world, links: list[int]) -> bool:
-    """True when a link other than the feet and pads is in contact."""
+    """True when a link other than the feet (plate and pads) is in contact."""
     return any(li not in world.foot_links for li in links)
 
 
 def measure(world, t: float, pad_force: np.ndarray, fell: bool, board_angle: float = 0.0) -> GroundTruth:
-    """Compute the ground truth at this instant (one contact query).
+    """Compute the ground truth at the last World.read() (its contacts and foot states).
 
     The same quantities as contacts() + feet_frame() and the numpy expressions they suggest, in
     plain float arithmetic: with 4-16 contact points and 3-vectors numpy's per-call overhead was
@@ -88,15 +90,11 @@ def measure(world, t: float, pad_force: np.ndarray, fell: bool, board_angle: flo
     """
     c = world.cid
     robot = world.robot
-    gp = pb.getContactPoints
-    cps = [cp for g in world.ground_ids for cp in gp(robot, g, physicsClientId=c)]
+    cps = world.contacts
     # feet frame (see feet_frame): origin midway, z the mean sole normal, x the mean x axis
     # made orthogonal to z, y = z x x
     mq = pb.getMatrixFromQuaternion
-    sl = pb.getLinkState(robot, world.feet[0], physicsClientId=c)
-    sr = pb.getLinkState(robot, world.feet[1], physicsClientId=c)
-    a = mq(sl[5], physicsClientId=c)
-    b = mq(sr[5], physicsClientId=c)
+    (pl, a), (pr, b) = world.sole_frames()
     zx, zy, zz = a[2] + b[2], a[5] + b[5], a[8] + b[8]
     n = math.sqrt(zx * zx + zy * zy + zz * zz)
     zx, zy, zz = zx / n, zy / n, zz / n
@@ -106,7 +104,6 @@ def measure(world, t: float, pad_force: np.ndarray, fell: bool, board_angle: flo
     n = math.sqrt(xx * xx + xy * xy + xz * xz)
     xx, xy, xz = xx / n, xy / n, xz / n
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
-    pl, pr = sl[4], sr[4]
     ox, oy, oz = 0.5 * (pl[0] + pr[0]), 0.5 * (pl[1] + pr[1]), 0.5 * (pl[2] + pr[2])
     gx = gy = gz = 0.0
     links = []

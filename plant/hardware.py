@@ -30,7 +30,9 @@ Bad configuration raises ValueError with a one-line message (the CLI turns it in
 One tick: the servos take a pending pulse if their slot has come; motor and servo torques are
 computed from the joint state sampled at the end of the previous tick; the scenario acts; physics
 steps 1 ms; then every sensor is sampled once (noise drawn every tick, whether read or not, so
-the same seed gives the same readings tick for tick).
+the same seed gives the same readings tick for tick). The per-tick path runs on plain floats and
+asks PyBullet four things (torques, step, joint states, link states + contacts: World.read);
+the encoder reading, a pure function of the joint angles, is made when read.
 """
 from __future__ import annotations
 
@@ -137,7 +139,7 @@ class PlantHardware:
         """Advance one tick (1 ms)."""
         w = self.world
         self.servo.on_tick(self.tick)
-        q, qd = w.q.tolist(), w.qd.tolist()     # plain floats: 28 joints, numpy overhead dominated
+        q, qd = w.q_list, w.qd_list             # plain floats: 28 joints, numpy overhead dominated
         tau = self.dc.torque_list(qd[:12]) + self.servo.torque_list(q[12:], qd[12:])
         self.scenario.before_step(w, self.tick * self.DT)
         w.apply_torques(tau)
@@ -146,12 +148,14 @@ class PlantHardware:
         self._sample()
 
     def _sample(self) -> None:
+        """Sample every sensor once after the step (noise drawn every tick, read or not)."""
         w = self.world
         w.read()
-        self.fsr.update(w.pad_force)
-        self._fsr_counts = self.fsr.counts(w.pad_force)
-        self._enc = self.encoder.read(w.q[:12])
-        _, m, v, om = w.link_state_raw(w.torso)
+        self._fsr_counts = self.fsr.sample(w.pad_force_list)
+        self._enc = None                        # a pure function of q: made when read
+        s = w.torso_state
+        m = pb.getMatrixFromQuaternion(s[1], physicsClientId=w.cid)
+        v, om = s[6], s[7]
         ox, oy, oz = self._imu_com_offset
         r = (m[0] * ox + m[1] * oy + m[2] * oz, m[3] * ox + m[4] * oy + m[5] * oz,
              m[6] * ox + m[7] * oy + m[8] * oz)                # IMU point = COM + r (world)
@@ -163,10 +167,12 @@ class PlantHardware:
 
     # ---- sensors --------------------------------------------------------------------------
     def read_encoders(self) -> np.ndarray:
-        return self._enc.copy()
+        if self._enc is None:
+            self._enc = self.encoder.read_list(self.world.q_list[:12])
+        return np.array(self._enc)
 
     def read_fsr_adc(self) -> np.ndarray:
-        return self._fsr_counts.copy()
+        return np.array(self._fsr_counts, dtype=np.int64)
 
     def read_imu(self) -> tuple[np.ndarray, np.ndarray]:
         return self.imu.read()

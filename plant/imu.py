@@ -24,9 +24,9 @@ class Imu:
         self._gyro_bias = p.gyro_bias.tolist()
         self._accel_bias = p.accel_bias.tolist()
         self.dt = dt
-        self._v_last: np.ndarray | None = None
-        self.gyro = np.zeros(3)
-        self.accel = np.array([0.0, 0.0, 9.81])
+        self._v_last: tuple[float, float, float] | None = None
+        self._g = [0.0, 0.0, 0.0]
+        self._f = [0.0, 0.0, 9.81]
 
     def sample(self, rot_world_from_torso, v_world, w_world) -> None:
         """Update the readings from the IMU point's world velocity (m/s) and torso rate (rad/s).
@@ -35,32 +35,41 @@ class Imu:
         Plain Python on 3-vectors: several times cheaper than numpy calls at this size.
         """
         p = self.p
-        v = [float(x) for x in v_world]
-        if self._v_last is None:
-            a = [0.0, 0.0, 0.0]
+        v0, v1, v2 = float(v_world[0]), float(v_world[1]), float(v_world[2])
+        last = self._v_last
+        if last is None:
+            a0 = a1 = a2 = 0.0
         else:
-            a = [(v[i] - self._v_last[i]) / self.dt for i in range(3)]
-        self._v_last = v
-        a[2] += 9.81                                   # a - g, g = (0, 0, -9.81)
+            dt = self.dt
+            a0, a1, a2 = (v0 - last[0]) / dt, (v1 - last[1]) / dt, (v2 - last[2]) / dt
+        self._v_last = (v0, v1, v2)
+        a2 += 9.81                                     # a - g, g = (0, 0, -9.81)
         if len(rot_world_from_torso) == 9:             # row-major flat, as pybullet.getMatrixFromQuaternion
             m = rot_world_from_torso
-            r = [m[0:3], m[3:6], m[6:9]]
         else:
-            r = [list(map(float, row)) for row in rot_world_from_torso]
-        n = self._noise.next().tolist()
-        w = [float(x) for x in w_world]
+            m = [float(x) for row in rot_world_from_torso for x in row]
+        n = self._noise.next_list()
+        w0, w1, w2 = float(w_world[0]), float(w_world[1]), float(w_world[2])
         gr, ar = p.gyro_range, p.accel_range
         gb, ab = self._gyro_bias, self._accel_bias
         gn, an = p.gyro_noise, p.accel_noise
         g, f = [0.0] * 3, [0.0] * 3
         for j in range(3):                             # torso axis j = column j of R: R^T x
-            gj = r[0][j] * w[0] + r[1][j] * w[1] + r[2][j] * w[2] + gb[j] + gn * n[j]
-            fj = r[0][j] * a[0] + r[1][j] * a[1] + r[2][j] * a[2] + ab[j] + an * n[3 + j]
+            r0, r1, r2 = m[j], m[3 + j], m[6 + j]
+            gj = r0 * w0 + r1 * w1 + r2 * w2 + gb[j] + gn * n[j]
+            fj = r0 * a0 + r1 * a1 + r2 * a2 + ab[j] + an * n[3 + j]
             g[j] = -gr if gj < -gr else (gr if gj > gr else gj)
             f[j] = -ar if fj < -ar else (ar if fj > ar else fj)
-        self.gyro = np.array(g)
-        self.accel = np.array(f)
+        self._g, self._f = g, f
+
+    @property
+    def gyro(self) -> np.ndarray:
+        return np.array(self._g)
+
+    @property
+    def accel(self) -> np.ndarray:
+        return np.array(self._f)
 
     def read(self) -> tuple[np.ndarray, np.ndarray]:
         """(gyro rad/s (3,), accel m/s^2 (3,)) in the torso frame."""
-        return self.gyro.copy(), self.accel.copy()
+        return np.array(self._g), np.array(self._f)

@@ -84,7 +84,7 @@ class TiltBoard(Scenario):
             linkParentIndices=[0], linkJointTypes=[pb.JOINT_REVOLUTE], linkJointAxis=[[0, 1, 0]],
             physicsClientId=c)
         pb.changeDynamics(self.board, 0, lateralFriction=world.friction, physicsClientId=c)
-        world.ground_ids.append(self.board)
+        world.add_ground(self.board)
 
     def target(self, t: float) -> tuple[float, float]:
         """(angle about +y rad, rate rad/s) the hinge follows at time t."""

@@ -30,6 +30,7 @@ class ServoBank:
     def __init__(self, p: ServoParams, q0: np.ndarray) -> None:
         self.p = p
         self.target = np.clip(np.asarray(q0, dtype=float).copy(), p.q_min, p.q_max)
+        self._target = self.target.tolist()
         self.mode = RUN
         self._pending: np.ndarray | None = None
         self._last_slot = -1
@@ -61,6 +62,7 @@ class ServoBank:
 
     def _take(self, pw: np.ndarray, slot: int) -> None:
         self.target = self.pulse_to_angle(pw)
+        self._target = self.target.tolist()
         self._last_slot = slot
         self._pending = None
         self.latches += 1
@@ -97,14 +99,14 @@ class ServoBank:
         if self.mode == LIMP:
             return [0.0] * len(q)
         out = []
-        for tg, x, w, (db, kp, tmax, damp, tlo) in zip(self.target.tolist(), q, omega, self._f):
+        for tg, x, w, (db, kp, tmax, damp, tlo) in zip(self._target, q, omega, self._f):
             e = tg - x
             m = abs(e) - db
-            m = 0.0 if m < 0.0 else m
-            e = m if e > 0.0 else (-m if e < 0.0 else 0.0 * m)
-            d = kp * e
-            d = 1.0 if d > 1.0 else (-1.0 if d < -1.0 else d)
-            t = tmax * d - damp * w
-            t = tmax if t > tmax else (tlo if t < tlo else t)
-            out.append(t)
+            if m > 0.0:                          # outside the deadband: sign(e) (|e| - db)
+                d = kp * (m if e > 0.0 else -m)
+                d = 1.0 if d > 1.0 else (-1.0 if d < -1.0 else d)
+                t = tmax * d - damp * w
+            else:                                # inside the deadband: only the damping (NaN stays NaN)
+                t = -damp * w if m == m else m
+            out.append(tmax if t > tmax else (tlo if t < tlo else t))
         return out

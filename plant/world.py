@@ -26,13 +26,49 @@ Choices (DESIGN section 5):
   0.189 kg m^2 about the ankle axis in pitch (+14 %, computed in the standing pose). An exact joint-space armature would need the
   mass matrix inside PyBullet's contact solve (or rotor links with gear constraints).
   RC servos get their (smaller) reflected inertia the same way.
-- FSR pads: sphere links on fixed joints with enableJointForceTorqueSensor; the normal force on
-  a pad is the z reaction of its fixed joint (the pads' 2 g weight is the only bias).
+- Fixed links merged (the speed fix, issue 3). The 8 FSR pad spheres and the l_foot/r_foot plates
+  hang on fixed joints under the ankle-roll links; as separate links they were 10 of the 38
+  links of the multibody, and the cost of a step is mostly the contact constraint setup
+  (calcAccelerationDeltasMultiDof and fillConstraintJacobianMultiDof per contact row, each over
+  every link: perf, 8 pad contacts x 3 rows). merge_fixed_links() lumps every fixed-joint child
+  into its moving parent BEFORE loading (38 -> 28 links; the foot becomes one compound collision
+  shape of the plate box and the four pad spheres): stepSimulation 264 -> 196 us (thread CPU,
+  median of 3 x 3000 standing ticks, side by side, this machine). It is done here and not with
+  PyBullet's URDF_MERGE_FIXED_LINKS because that flag puts each merged link's mass at the link
+  ORIGIN, ignoring every <inertial><origin> (measured: merged foot COM 25.7 mm below the ankle
+  instead of 16.0 mm; bullet3 PR #4683 is open about it). Here masses, centres of mass and
+  inertia tensors combine by the parallel-axis theorem, so the rigid body is exactly the URDF's;
+  collision and visual shapes move over with their origins composed. The URDF on disk is
+  unchanged (Pinocchio lumps the same fixed joints itself).
+- FSR pads are now shapes, not links, so their joint force/torque sensors are gone: the normal
+  force on a pad is the contact force of its sphere (pb.getContactPoints: normal force, field 9,
+  and both friction forces) projected on the sole normal. PyBullet does not report which child
+  shape of a compound touched, so a contact point is given to a pad by position, in the foot's
+  link frame: the pad of its quadrant (pads at +-35 mm x, +-22 mm y of the sole centre, from
+  the URDF), and only if the point lies more than half a pad radius below the pad centres
+  (on a sphere's lower cap: true for a sole tilted up to 60 deg against the ground). Points of
+  the sole plate never qualify (its bottom face is 1 mm, a quarter radius, below the pad
+  centres; World checks that at load), as a real FSR does not see force that goes through the
+  plate's edge. The sole frame = ankle-roll link frame x the fixed
+  l_foot/r_foot joint transform read from the URDF by the merge. Against the old sensors:
+  the pads' own 2 g weight is no longer in the reading (it was the only bias, 0.02 N a pad).
+- Collision filter: every robot link is in its own group and masked against it, so the
+  broadphase never pairs two robot links (PyBullet already skipped those pairs in the
+  narrowphase: no self collision, so no change in physics): 196 -> 179 us.
+- Measured and NOT used (no gain here): enableConeFriction=0 (181 us), numSolverIterations 10
+  or 200 (175 / 172 us: the solver stops on its residual, the setup is the cost),
+  deterministicOverlappingPairs=0 (184 us), a box floor instead of the plane (183 us).
+  solverResidualThreshold=1e-4 gave 163 us but changes the contact solution: not used.
+  The 28 zero-force velocity motors PyBullet adds to every joint cost nothing (a motor with
+  zero max impulse makes no rows; with 1e-9 N m the step took 374 us).
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
+import tempfile
+import xml.etree.ElementTree as ET
 
 import numpy as np
 import pybullet as pb
@@ -42,6 +78,127 @@ import hsrv_description
 GRAVITY = 9.81
 PARENT_SHARE_JOINTS = ("HipYaw", "HipRoll", "HipPitch")  # also give their armature to the parent link
 DEFAULT_FRICTION = 0.8   # rubber pads on a board
+ROBOT_GROUP = 4                       # collision filter group of every robot link
+ROBOT_MASK = 0xFFFF & ~ROBOT_GROUP    # ... which pairs with everything but the robot itself
+
+
+# ---- URDF: lump fixed links into their moving parents ---------------------------------------
+def _rpy_matrix(rpy) -> np.ndarray:
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def _matrix_rpy(m: np.ndarray) -> tuple[float, float, float]:
+    return (math.atan2(m[2, 1], m[2, 2]), math.atan2(-m[2, 0], math.hypot(m[2, 1], m[2, 2])),
+            math.atan2(m[1, 0], m[0, 0]))
+
+
+def _origin(el) -> tuple[np.ndarray, np.ndarray]:
+    o = el.find("origin")
+    if o is None:
+        return np.zeros(3), np.eye(3)
+    xyz = np.array([float(v) for v in o.get("xyz", "0 0 0").split()])
+    return xyz, _rpy_matrix([float(v) for v in o.get("rpy", "0 0 0").split()])
+
+
+def _set_origin(el, xyz: np.ndarray, rot: np.ndarray) -> None:
+    o = el.find("origin")
+    if o is None:
+        o = ET.Element("origin")
+        el.insert(0, o)
+    o.set("xyz", " ".join(repr(float(v)) for v in xyz))
+    o.set("rpy", " ".join(repr(float(v)) for v in _matrix_rpy(rot)))
+
+
+def merge_fixed_links(urdf_text: str, mass_scale: float = 1.0,
+                      link_scale: dict[str, float] | None = None) -> tuple[str, dict, dict[str, float]]:
+    """Lump every link on a fixed joint into its nearest moving ancestor (the "host").
+
+    Masses (times mass_scale and link_scale[name]) add, centres of mass combine, inertia tensors
+    combine about the common centre by the parallel-axis theorem; collision and visual shapes
+    and joints hanging below move over with composed origins. Returns (URDF text,
+    frames {merged link: (host link, xyz (3,), rotation (3,3)) of its frame in the host frame},
+    masses {every original link: its scaled mass, kg}).
+    """
+    root = ET.fromstring(urdf_text)
+    links = {el.get("name"): el for el in root.findall("link")}
+    joints = root.findall("joint")
+    into = {j.find("child").get("link"): j for j in joints}
+    place: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
+
+    def host_of(name: str) -> tuple[str, np.ndarray, np.ndarray]:
+        if name not in place:
+            j = into.get(name)
+            if j is None or j.get("type") != "fixed":
+                place[name] = (name, np.zeros(3), np.eye(3))
+            else:
+                h, p, r = host_of(j.find("parent").get("link"))
+                xyz, rj = _origin(j)
+                place[name] = (h, p + r @ xyz, r @ rj)
+        return place[name]
+
+    scale = link_scale or {}
+    parts: dict[str, list[tuple[float, np.ndarray, np.ndarray]]] = {}
+    masses: dict[str, float] = {}
+    for name, el in links.items():
+        h, p, r = host_of(name)
+        inertial = el.find("inertial")
+        if inertial is not None:
+            s = float(mass_scale) * float(scale.get(name, 1.0))
+            m = float(inertial.find("mass").get("value")) * s
+            i = inertial.find("inertia")
+            g = {k: float(i.get(k, 0.0)) * s for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+            tensor = np.array([[g["ixx"], g["ixy"], g["ixz"]], [g["ixy"], g["iyy"], g["iyz"]],
+                               [g["ixz"], g["iyz"], g["izz"]]])
+            c, rc = _origin(inertial)
+            rot = r @ rc
+            parts.setdefault(h, []).append((m, p + r @ c, rot @ tensor @ rot.T))
+            masses[name] = m
+        if h != name:
+            for shape in el.findall("visual") + el.findall("collision"):
+                xyz, rs = _origin(shape)
+                _set_origin(shape, p + r @ xyz, r @ rs)
+                links[h].append(shape)
+    for j in joints:
+        parent = j.find("parent").get("link")
+        h, p, r = host_of(parent)
+        if j.get("type") == "fixed":
+            root.remove(j)
+        elif h != parent:
+            xyz, rj = _origin(j)
+            _set_origin(j, p + r @ xyz, r @ rj)
+            j.find("parent").set("link", h)
+    for name, el in links.items():
+        if host_of(name)[0] != name:
+            root.remove(el)
+            continue
+        group = parts.get(name)
+        if not group:
+            continue
+        if len(group) == 1:                        # nothing merged in: the URDF's numbers as they are
+            m, com, tensor = group[0]
+        else:
+            m = sum(g[0] for g in group)
+            com = sum(g[0] * g[1] for g in group) / m
+            tensor = np.zeros((3, 3))
+            for mi, ci, ii in group:
+                d = ci - com
+                tensor += ii + mi * (d @ d * np.eye(3) - np.outer(d, d))
+        tensor[np.abs(tensor) < 1e-12 * np.trace(tensor)] = 0.0
+        old = el.find("inertial")
+        idx = list(el).index(old)
+        el.remove(old)
+        new = ET.Element("inertial")
+        ET.SubElement(new, "origin", xyz=" ".join(repr(float(v)) for v in com), rpy="0 0 0")
+        ET.SubElement(new, "mass", value=repr(float(m)))
+        ET.SubElement(new, "inertia", **{k: repr(float(tensor[a, b])) for k, a, b in (
+            ("ixx", 0, 0), ("ixy", 0, 1), ("ixz", 0, 2), ("iyy", 1, 1), ("iyz", 1, 2), ("izz", 2, 2))})
+        el.insert(idx, new)
+    frames = {n: v for n, v in place.items() if v[0] != n}
+    return ET.tostring(root, encoding="unicode"), frames, masses
 
 
 class World:
@@ -71,27 +228,31 @@ class World:
             shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
             self.floor = pb.createMultiBody(0, shape, physicsClientId=c)
             pb.changeDynamics(self.floor, -1, lateralFriction=self.friction, physicsClientId=c)
-            self.ground_ids.append(self.floor)
+            self.add_ground(self.floor)
         else:
             self.floor = -1
         pose = hw["standing_pose"]
         base = list(pose["base_xyz_m"])
-        self.robot = pb.loadURDF(str(hsrv_description.urdf_path()), base, [0, 0, 0, 1],
-                                 flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        text, self.frames, self.masses = merge_fixed_links(
+            hsrv_description.urdf_path().read_text(), mass_scale, link_mass_scale)
+        fd, path = tempfile.mkstemp(suffix=".urdf", prefix="hsrv_merged_")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            self.robot = pb.loadURDF(path, base, [0, 0, 0, 1], flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                                     physicsClientId=c)
+        finally:
+            os.unlink(path)
         self._index_joints()
         self.base_com_local = np.array(pb.getDynamicsInfo(self.robot, -1, physicsClientId=c)[3])
-        self._set_inertia(armature or {}, mass_scale, link_mass_scale or {})
+        self._set_inertia(armature or {})
         for li in range(-1, pb.getNumJoints(self.robot, physicsClientId=c)):
             pb.changeDynamics(self.robot, li, lateralFriction=self.friction, physicsClientId=c)
+            pb.setCollisionFilterGroupMask(self.robot, li, ROBOT_GROUP, ROBOT_MASK, physicsClientId=c)
         self.reset_pose(pose["joints"], base)
         # disable the default velocity motors once; torques from now on
         pb.setJointMotorControlArray(self.robot, self.act_idx, pb.VELOCITY_CONTROL,
                                      forces=[0.0] * len(self.act_idx), physicsClientId=c)
-        for j in self.pad_idx:
-            pb.enableJointForceTorqueSensor(self.robot, j, True, physicsClientId=c)
-        self._q = np.zeros(len(self.act_idx))
-        self._qd = np.zeros(len(self.act_idx))
-        self._pad_f = np.zeros(len(self.pad_idx))
         self.read()
 
     # ---- setup ------------------------------------------------------------------------------
@@ -108,27 +269,76 @@ class World:
         self.parent_link = parent
         self.link_index = link_by_name
         self.link_index[pb.getBodyInfo(self.robot, physicsClientId=c)[0].decode()] = -1
+        for name, (host, _, _) in self.frames.items():     # merged links answer for their host
+            self.link_index[name] = self.link_index[host]
         self.leg_names = list(self.hw["leg_joints"])
         self.upper_names = list(self.hw["upper_joints"])
         self.pad_names = list(self.hw["fsr_pads"])
         try:
             self.leg_idx = [by_name[n] for n in self.leg_names]
             self.upper_idx = [by_name[n] for n in self.upper_names]
-            self.pad_idx = [by_name["fsr_" + n] for n in self.pad_names]
+            pad_frames = [self.frames[f"fsr_{n}_pad"] for n in self.pad_names]
+            soles = (self.frames["l_foot"], self.frames["r_foot"])
         except KeyError as e:
-            raise RuntimeError(f"URDF and hsrv_hardware.json disagree: no joint {e}") from None
+            raise RuntimeError(f"URDF and hsrv_hardware.json disagree: no joint or fixed link {e}") from None
         self.act_idx = self.leg_idx + self.upper_idx
-        self.read_idx = self.act_idx + self.pad_idx
         self.n_act = len(self.act_idx)
         self.axis = {j: axis[j] for j in self.act_idx}
         self.torso = self.link_index["torso"]
-        self.feet = (self.link_index["l_foot"], self.link_index["r_foot"])
-        self.pad_links = [self.link_index[f"fsr_{n}_pad"] for n in self.pad_names]
-        self.foot_links = set(self.pad_links) | set(self.feet)
+        self.feet = (self.link_index["l_foot"], self.link_index["r_foot"])   # links carrying the soles
+        self.foot_links = set(self.feet)
+        for host, xyz, rot in soles:
+            if not np.allclose(rot, np.eye(3)):
+                raise RuntimeError(f"the sole frame is rotated against {host}; World assumes it is not")
+        self.sole_offset = [tuple(float(v) for v in s[1]) for s in soles]   # m, in the foot link frame
+        # pads per foot: quadrant (x < mid, y < mid) of the foot link frame -> (pad index, centre)
+        radius = {n: float(self.hw["fsr"]["pads"][n].get("radius_m", 0.004)) for n in self.pad_names}
+        self._pads = []
+        for k, foot in enumerate(self.feet):
+            mine = [(i, f[1]) for i, f in enumerate(pad_frames) if self.link_index[f[0]] == foot]
+            if len(mine) != 4:
+                raise RuntimeError(f"foot link {foot} carries {len(mine)} FSR pads, World expects 4")
+            mx = sum(c[0] for _, c in mine) / 4
+            my = sum(c[1] for _, c in mine) / 4
+            table: list = [None] * 4
+            for i, c in mine:
+                q = 2 * (c[0] < mx) + (c[1] < my)
+                if table[q] is not None:
+                    raise RuntimeError("the 4 FSR pads of a foot must sit in the 4 corners of the sole")
+                table[q] = i
+            cz = max(c[2] for _, c in mine)
+            zcap = cz - 0.5 * min(radius[self.pad_names[i]] for i, _ in mine)   # lower caps end here
+            plate = self._lowest_other_shape(foot, [c for _, c in mine])
+            if plate is not None and plate <= zcap:
+                raise RuntimeError(f"foot link {foot}: a non-pad shape reaches below the pads' lower caps")
+            self._pads.append((float(mx), float(my), tuple(table), float(zcap)))
+        self._foot_slot = {foot: k for k, foot in enumerate(self.feet)}
+        self._read_links = [self.torso, *self.feet]
 
-    def _set_inertia(self, armature: dict[str, float], mass_scale: float, link_scale: dict[str, float]) -> None:
+    def _lowest_other_shape(self, foot: int, pad_centres: list) -> float | None:
+        """z (foot link frame) of the lowest point of the foot's shapes that are not pad spheres."""
+        lowest = None
+        com = pb.getDynamicsInfo(self.robot, foot, physicsClientId=self.cid)[3]
+        for s in pb.getCollisionShapeData(self.robot, foot, physicsClientId=self.cid):
+            pos = [s[5][i] + com[i] for i in range(3)]          # shape data is relative to the COM frame
+            if s[2] == pb.GEOM_SPHERE and any(np.allclose(pos, c, atol=1e-9) for c in pad_centres):
+                continue
+            if s[2] != pb.GEOM_BOX or not np.allclose(s[6], (0, 0, 0, 1)):
+                continue                       # only axis-aligned boxes are checked (the sole plate)
+            z = pos[2] - s[3][2] / 2
+            lowest = z if lowest is None else min(lowest, z)
+        return lowest
+
+    def _foot_frame(self, k: int, state) -> tuple:
+        """Flat tuple for read(): foot link origin, x/y/z axes (world), lower-cap plane, pad table."""
+        o = state[4]
+        m = pb.getMatrixFromQuaternion(state[5], physicsClientId=self.cid)
+        mx, my, pad, zcap = self._pads[k]
+        return (o[0], o[1], o[2], m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8], zcap, mx, my, pad)
+
+    def _set_inertia(self, armature: dict[str, float]) -> None:
+        """Add the reflected rotor inertia (see the module docstring); masses are in the URDF."""
         c = self.cid
-        name_of = {v: k for k, v in self.link_index.items()}
         arm_by_link: dict[int, np.ndarray] = {}
         for jname, j_arm in armature.items():
             j = self.joint_index[jname]
@@ -137,14 +347,16 @@ class World:
             if jname.endswith(PARENT_SHARE_JOINTS):   # the pelvis side's share: see the module docstring
                 parent = self.parent_link[j]
                 arm_by_link[parent] = arm_by_link.get(parent, 0.0) + a
-        self.masses = {}
-        for li in range(-1, pb.getNumJoints(self.robot, physicsClientId=c)):
+        for li, a in arm_by_link.items():
             info = pb.getDynamicsInfo(self.robot, li, physicsClientId=c)
-            s = mass_scale * float(link_scale.get(name_of[li], 1.0))
-            inertia = np.array(info[2]) * s + arm_by_link.get(li, 0.0)
-            pb.changeDynamics(self.robot, li, mass=info[0] * s, localInertiaDiagonal=inertia.tolist(),
+            if not np.allclose(info[4], (0, 0, 0, 1)):
+                raise RuntimeError(f"link {li}: principal inertia axes rotated; the armature needs them aligned")
+            pb.changeDynamics(self.robot, li, localInertiaDiagonal=(np.array(info[2]) + a).tolist(),
                               physicsClientId=c)
-            self.masses[name_of[li]] = info[0] * s
+
+    def add_ground(self, body: int) -> None:
+        """Register a body the robot stands on (contacts with it are the ground reaction)."""
+        self.ground_ids.append(body)
 
     def reset_pose(self, joints: dict[str, float], base_xyz) -> None:
         """Teleport the robot to a joint configuration and base position, at rest."""
@@ -162,25 +374,74 @@ class World:
 
     # ---- per tick ---------------------------------------------------------------------------
     def read(self) -> None:
-        """Sample joint angles/rates (28) and pad normal forces (8) after the last step."""
-        pos, vel, react, _ = zip(*pb.getJointStates(self.robot, self.read_idx, physicsClientId=self.cid))
-        n = self.n_act
-        self._q = np.array(pos[:n])
-        self._qd = np.array(vel[:n])
-        # reaction of the fixed joint on the pad link, in the pad (= foot) frame; + is pushing up
-        self._pad_f = -np.array([r[2] for r in react[n:]])
+        """Sample the state after the last step, with as few PyBullet calls as it takes: joint
+        angles/rates (28), torso and foot link states, the robot's contact points, pad forces.
+
+        Plain floats: at these sizes numpy's per-call overhead was most of the cost.
+        """
+        c, robot = self.cid, self.robot
+        st = pb.getJointStates(robot, self.act_idx, physicsClientId=c)
+        self.q_list = [s[0] for s in st]
+        self.qd_list = [s[1] for s in st]
+        self._q = self._qd = self._pad_f = None
+        ls = pb.getLinkStates(robot, self._read_links, computeLinkVelocity=1, physicsClientId=c)
+        self.torso_state = ls[0]
+        self.foot_states = ls[1:]
+        if len(self.ground_ids) == 1:
+            cps = pb.getContactPoints(robot, self.ground_ids[0], physicsClientId=c)
+        else:
+            cps = [cp for g in self.ground_ids for cp in pb.getContactPoints(robot, g, physicsClientId=c)]
+        self.contacts = cps
+        forces = [0.0] * len(self.pad_names)
+        frames = [None, None]
+        slot = self._foot_slot
+        for cp in cps:
+            k = slot.get(cp[3])
+            if k is None:
+                continue
+            fr = frames[k]
+            if fr is None:
+                fr = frames[k] = self._foot_frame(k, ls[1 + k])
+            ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz, zcap, mx, my, pad = fr
+            p = cp[5]                              # the point on the robot's shape, world
+            dx, dy, dz = p[0] - ox, p[1] - oy, p[2] - oz
+            if dx * zx + dy * zy + dz * zz > zcap:
+                continue                           # above the pads' lower caps: the sole plate
+            i = pad[2 * (dx * xx + dy * xy + dz * xz < mx) + (dx * yx + dy * yy + dz * yz < my)]
+            n, a, b = cp[7], cp[11], cp[13]        # normal and friction force, along the sole normal
+            forces[i] += (cp[9] * (n[0] * zx + n[1] * zy + n[2] * zz) + cp[10] * (a[0] * zx + a[1] * zy + a[2] * zz)
+                          + cp[12] * (b[0] * zx + b[1] * zy + b[2] * zz))
+        self.pad_force_list = forces
 
     @property
     def q(self) -> np.ndarray:
+        if self._q is None:
+            self._q = np.array(self.q_list)
         return self._q
 
     @property
     def qd(self) -> np.ndarray:
+        if self._qd is None:
+            self._qd = np.array(self.qd_list)
         return self._qd
 
     @property
     def pad_force(self) -> np.ndarray:
+        """(8,) N, normal force on each pad (DBC order), from the last read()."""
+        if self._pad_f is None:
+            self._pad_f = np.array(self.pad_force_list)
         return self._pad_f
+
+    def sole_frames(self) -> list[tuple[tuple, tuple]]:
+        """[(origin xyz, rotation world<-sole as 9 floats row-major)] of the left and right soles,
+        from the last read(). The sole frame is the foot link frame moved by the fixed offset."""
+        out = []
+        for s, (ox, oy, oz) in zip(self.foot_states, self.sole_offset):
+            p = s[4]
+            m = pb.getMatrixFromQuaternion(s[5], physicsClientId=self.cid)
+            out.append(((p[0] + m[0] * ox + m[1] * oy + m[2] * oz, p[1] + m[3] * ox + m[4] * oy + m[5] * oz,
+                         p[2] + m[6] * ox + m[7] * oy + m[8] * oz), m))
+        return out
 
     def apply_torques(self, tau) -> None:
         """Joint torques (N m, array or list) for the 28 actuated joints, for the next step only."""
@@ -205,12 +466,12 @@ class World:
 
     def link_state_raw(self, link: int) -> tuple:
         """(COM position, rotation world<-link as 9 floats row-major, COM velocity, angular velocity),
-        plain tuples: the per-tick IMU path, cheaper than numpy at this size."""
+        plain tuples."""
         s = pb.getLinkState(self.robot, link, computeLinkVelocity=1, physicsClientId=self.cid)
         return s[0], pb.getMatrixFromQuaternion(s[1], physicsClientId=self.cid), s[6], s[7]
 
     def link_frame(self, link: int) -> tuple[np.ndarray, np.ndarray]:
-        """(URDF link frame origin, rotation world<-link)."""
+        """(URDF link frame origin, rotation world<-link), queried now."""
         if link == -1:
             pos, orn = pb.getBasePositionAndOrientation(self.robot, physicsClientId=self.cid)
             rot = np.array(pb.getMatrixFromQuaternion(orn, physicsClientId=self.cid)).reshape(3, 3)
@@ -218,6 +479,11 @@ class World:
         s = pb.getLinkState(self.robot, link, physicsClientId=self.cid)
         rot = np.array(pb.getMatrixFromQuaternion(s[5], physicsClientId=self.cid)).reshape(3, 3)
         return np.array(s[4]), rot
+
+    def sole_frame(self, side: int) -> tuple[np.ndarray, np.ndarray]:
+        """(origin, rotation world<-sole) of the left (0) or right (1) sole frame, queried now."""
+        o, rot = self.link_frame(self.feet[side])
+        return o + rot @ np.array(self.sole_offset[side]), rot
 
     def close(self) -> None:
         if self.cid >= 0:
