@@ -392,16 +392,21 @@ class World:
         else:
             cps = [cp for g in self.ground_ids for cp in pb.getContactPoints(robot, g, physicsClientId=c)]
         self.contacts = cps
+        self.pad_force_list = self.pad_forces(cps, self.foot_states)
+
+    def pad_forces(self, contacts, foot_states) -> list[float]:
+        """Normal force (N) on each FSR pad (DBC order) from robot contact points (pb.getContactPoints
+        tuples) and the two foot link states (pb.getLinkState tuples): see the module docstring."""
         forces = [0.0] * len(self.pad_names)
         frames = [None, None]
         slot = self._foot_slot
-        for cp in cps:
+        for cp in contacts:
             k = slot.get(cp[3])
             if k is None:
                 continue
             fr = frames[k]
             if fr is None:
-                fr = frames[k] = self._foot_frame(k, ls[1 + k])
+                fr = frames[k] = self._foot_frame(k, foot_states[k])
             ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz, zcap, mx, my, pad = fr
             p = cp[5]                              # the point on the robot's shape, world
             dx, dy, dz = p[0] - ox, p[1] - oy, p[2] - oz
@@ -411,7 +416,7 @@ class World:
             n, a, b = cp[7], cp[11], cp[13]        # normal and friction force, along the sole normal
             forces[i] += (cp[9] * (n[0] * zx + n[1] * zy + n[2] * zz) + cp[10] * (a[0] * zx + a[1] * zy + a[2] * zz)
                           + cp[12] * (b[0] * zx + b[1] * zy + b[2] * zz))
-        self.pad_force_list = forces
+        return forces
 
     @property
     def q(self) -> np.ndarray:

@@ -98,6 +98,76 @@ def test_urdf_loads_in_pybullet_and_pinocchio():
     assert abs(HW["standing_pose"]["hip_height_m"] - 0.20) < 1e-9
 
 
+def test_fixed_links_merge_into_the_same_rigid_bodies():
+    """World loads the URDF with its fixed links lumped into the moving ones (speed); Pinocchio,
+    which lumps fixed joints itself, must see the same body behind every joint."""
+    pin = pytest.importorskip("pinocchio")
+    from plant.world import merge_fixed_links
+    text = hsrv_description.urdf_path().read_text()
+    merged, frames, masses = merge_fixed_links(text)
+    assert not any(j.get("type") == "fixed" for j in ET.fromstring(merged).findall("joint"))
+    assert {"l_foot", "r_foot"} | {f"fsr_{p}_pad" for p in HW["fsr_pads"]} <= set(frames)
+    assert abs(sum(masses.values()) - HW["robot"]["total_mass_kg"]) < 1e-9
+    a = pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
+    b = pin.buildModelFromXML(merged, pin.JointModelFreeFlyer())
+    assert list(a.names) == list(b.names)
+    for i in range(1, a.njoints):
+        ia, ib = a.inertias[i], b.inertias[i]
+        assert abs(ia.mass - ib.mass) < 1e-12, a.names[i]
+        np.testing.assert_allclose(ib.lever, ia.lever, atol=1e-12, err_msg=a.names[i])
+        np.testing.assert_allclose(ib.inertia, ia.inertia, atol=1e-12, err_msg=a.names[i])
+    # the sole frame is the l_foot joint's fixed offset in the ankle-roll link
+    host, xyz, rot = frames["l_foot"]
+    assert host == "l_ankle_roll_link"
+    np.testing.assert_allclose(xyz, [0, 0, -HW["geometry"]["ankle_height_m"]], atol=1e-12)
+    # and PyBullet loads that body: mass and centre of mass of the merged foot link
+    h = PlantHardware(PlantConfig())
+    try:
+        foot = h.world.feet[0]
+        info = pb.getDynamicsInfo(h.world.robot, foot, physicsClientId=h.world.cid)
+        ib = b.inertias[b.getJointId("LAnkleRoll")]
+        assert abs(info[0] - ib.mass) < 1e-12
+        np.testing.assert_allclose(info[3], ib.lever, atol=1e-12)
+    finally:
+        h.close()
+
+
+def test_pad_forces_come_from_the_pad_spheres_contacts():
+    """Every pad's force is the contact force of its own sphere along the sole normal; a contact
+    of the sole plate (not a pad) is not a pad force."""
+    h = PlantHardware(PlantConfig())
+    try:
+        run(h, 300)
+        w = h.world
+        pads = HW["fsr"]["pads"]
+        expect = np.zeros(8)
+        cps = pb.getContactPoints(w.robot, w.floor, physicsClientId=w.cid)
+        assert len(cps) == 8
+        for cp in cps:
+            side = w.feet.index(cp[3])
+            o, rot = w.sole_frame(side)
+            names = [n for n in HW["fsr_pads"] if n[0] == "LR"[side]]
+            centre = {n: o + rot @ [pads[n]["x_m"], pads[n]["y_m"], pads[n]["radius_m"]] for n in names}
+            best = min(names, key=lambda n: np.linalg.norm(np.array(cp[5]) - centre[n]))
+            assert abs(np.linalg.norm(np.array(cp[5]) - centre[best]) - pads[best]["radius_m"]) < 1e-4
+            f = cp[9] * np.array(cp[7]) + cp[10] * np.array(cp[11]) + cp[12] * np.array(cp[13])
+            expect[HW["fsr_pads"].index(best)] += f @ rot[:, 2]
+        np.testing.assert_allclose(w.pad_force, expect, rtol=1e-9, atol=1e-9)
+        assert np.all(expect > 1.0)
+        # a plate corner touching (the foot rolled onto its edge) adds nothing to any pad
+        o, rot = w.sole_frame(0)
+        corner = o + rot @ [0.05, 0.03, 0.003]
+        fake = list(cps[0])
+        fake[3], fake[5], fake[9] = w.feet[0], tuple(corner), 20.0
+        base = w.pad_forces(list(cps), w.foot_states)
+        assert w.pad_forces(list(cps) + [tuple(fake)], w.foot_states) == base
+        fake[5] = tuple(o + rot @ [0.035, 0.022, 0.0])            # under the L_FL pad: counted there
+        more = w.pad_forces(list(cps) + [tuple(fake)], w.foot_states)
+        assert more[0] > base[0] + 19.0 and more[1:] == base[1:]
+    finally:
+        h.close()
+
+
 # ---- standing -----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def standing():
