@@ -119,6 +119,7 @@ class IfpcParams:
     angular: str = "torso"            # "torso" | "momentum" (the paper's L_G rows; see docstring)
     torso_pole_rad_s: float = 10.0    # double pole of the torso orientation PD ("torso")
     max_joint_acc_rad_s2: float = 500.0  # above this eq. 19 is taken as singular (a fault)
+    hand_base: str = "measured"       # "measured" | "reference": where the hands' base is (see _hands)
     hand_every: int = 4               # ticks between hand PD evaluations (the paper ran all at 5 ms);
                                       # the arm references are integrated every tick
     scenario: EllipseScenario = field(default_factory=EllipseScenario)
@@ -147,6 +148,8 @@ class IfpcController:
             raise ValueError(f"support must be 'left' or 'right', not {p.support!r}")
         if p.angular not in ("momentum", "torso"):
             raise ValueError(f"angular must be 'momentum' or 'torso', not {p.angular!r}")
+        if p.hand_base not in ("reference", "measured"):
+            raise ValueError(f"hand_base must be 'measured' or 'reference', not {p.hand_base!r}")
         if p.feedback not in ("reference", "measured"):
             raise ValueError(f"feedback must be 'reference' or 'measured', not {p.feedback!r}")
         w = p.force_pole_rad_s
@@ -235,18 +238,24 @@ class IfpcController:
         r = com - self.ref_point
         return com, np.concatenate([hg[:3], hg[3:] + cross3(r, hg[:3])])
 
-    def _hands(self, ref, st, uq: np.ndarray, uddq: np.ndarray) -> None:
+    def _hands(self, ref, st, uq: np.ndarray, uddq: np.ndarray, leg_meas: np.ndarray | None = None) -> None:
         """Eqs. 16-17 for both hands over the arm reference state; sets self.arm_ddq.
 
         The model pass is at the servos' estimated angles; the hands at the arm references are
         its first-order extrapolation x_ref = x + J_arm (theta_ref - theta_est), exact to
         ~|dtheta|^2 l (10 um for the 10 mrad the servos lag), which spares a second pass.
+        With leg_meas (hand_base="measured") the base is where the encoders of the support leg
+        put it, not the reference's (section 3.1: the hip pose from sensors): the same
+        first-order step through the base motion the support leg makes, x += J_b P (q_meas -
+        q_ref)_S, so the arms take up the legs' tracking error (~1 mm at the hands, 18 s run).
         """
         m, p = self.model, self.p
         jh = st.hand_jac
         ja = jh[:, self._arm_iv]                  # block diagonal: left arm | right arm
         pos = (np.concatenate([st.hands["left"], st.hands["right"]])
                + ja @ (self.arm_q - uq[self._arm_u]))
+        if leg_meas is not None:
+            pos = pos + jh[:, :6] @ (st.p_s @ (leg_meas[self._sS] - self.leg_q[self._sS]))
         v_a = st.v.copy()
         v_a[self._arm_iv] = self.arm_dq
         # the rest of the hand acceleration: base (last tick's) and the other upper joints
@@ -263,7 +272,7 @@ class IfpcController:
 
         measured: "upper_q_commanded" (16,) rad, the Atmega's latched, rate-limited commands
         (the arms' actual motion is estimated from it), or "upper_q", "upper_dq", "upper_ddq"
-        given directly; "leg_q" (12,) rad encoders (used when feedback="measured"); optional
+        given directly; "leg_q" (12,) rad encoders (the hands' base with hand_base="measured", eq. 20's real values with feedback="measured"); optional
         "fsr_forces" (8,) N in DBC pad order (diagnostics: grf_z_meas, zmp_meas); "imu" is
         accepted and unused (the flat support foot places the base).
         """
@@ -332,7 +341,8 @@ class IfpcController:
         # hands (eqs. 16-17) and their reference integration with the speed cap
         if ref.hands_active:
             if hand_tick:
-                self._hands(ref, st, uq, uddq)
+                leg_meas = measured.get("leg_q") if p.hand_base == "measured" else None
+                self._hands(ref, st, uq, uddq, None if leg_meas is None else np.asarray(leg_meas, float))
             self._hand_tick += 1
             dq = self.arm_dq + h * self.arm_ddq
             vmax = p.arm_speed_limit_rad_s

@@ -12,13 +12,29 @@ world = feet frame is fixed there) and plays the ifpc-ellipse motion from its st
 PIDs track the IFPC's integrated leg references (velocity feed-forward through kd, quasi-static
 torques of the start pose as feed-forward).
 
-The arms' actual motion: the PC104 runs a copy of the Atmega's servo mapper (same datasheet
-table, same power-on angles, same 20 ms updates with the targets it sends), so it knows the
-range-clamped, rate-limited and pulse-range-clipped angles the servos are commanded; in
-lockstep this mirror is exact (in real time the Atmega's slots may fall a tick later). The
-targets are offset by each servo's expected sag (gravity holding torque over its stiffness plus
-its deadband, from the nominal model and datasheet) and the IFPC is given the angles the servos
-are expected to reach, from ifpc_servo.ServoMotionEstimator over those (see IfpcOptions).
+The arms' actual motion: the PC104 runs a copy of the Atmega's servo mapper (same table: the
+datasheet with this robot's calibrated trims, firmware_py/servo_calibration.json; same power-on
+angles; the same targets, updated on the ticks the node sends them, pc104.UPPER_PERIOD_TICKS),
+so it knows the range-clamped, rate-limited angles the servos are commanded. The sequence is
+exact in both modes (the node sends UpperBodyTarget(k) on every computed tick k % 20 == 0 and the
+Atmega answers each); its timing is exact in lockstep (latched at k+1), in real time the plant
+latches when the ServoPulse arrives, typically 1-2 ticks later. The targets are
+ - sent ahead by the arm chain's delay (servo_chain_delay_s: latch, 20 ms hold, servo velocity
+   lag; 24.3 ms), from the IFPC's arm reference and its velocity and acceleration;
+ - offset by each servo's expected sag: the gravity holding torque at this posture over its
+   stiffness, plus its deadband on the load's side, toward the band's middle when the load is
+   too small to decide the side (servo_deadband_creep_s).
+The IFPC is given the angles the servos are expected to reach, from ifpc_servo.ServoMotionEstimator
+over the commanded angles less those offsets (see IfpcOptions).
+
+What the hand error of the 18 s run is made of (issue 6, measured with the plant's truth through
+the firmware's kinematics; before -> after this design): servo trims 11-16 mrad on the shoulder
+pitches and upper-arm yaws (-> calibrated, +-1 us); the servos led the arm reference by 14 ms
+(38 ms lead -> 24.3 ms); yaw targets flipping by 2 deadbands (-> middle of the band); the legs'
+tracking error moving the torso (-> hands' base from the encoders, IfpcParams.hand_base). What
+remains (max 3.5 mm): deadband free play of the joints no load presses to one side, chiefly the
+waist roll (~8 mrad, both hands ~1.6 mm sideways) and the shoulder rolls, elbow deadband sides
+during motion, and the 1 us pulse resolution (1.7 mrad).
 
 Fault (diag["fault"], e.g. the legs near a singularity): the controller stops calling the IFPC
 for good and holds the leg references where the IFPC brought them to rest, arms held; the fault
@@ -27,6 +43,7 @@ posture with the motors is safer for a standing robot than opening the H-bridges
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -41,6 +58,7 @@ from firmware_py.ifpc_servo import ServoMotionEstimator
 from firmware_py.leg_ik import legs_ik
 from firmware_py.joint_pid import JointPid, MotorParams, PidGains
 from firmware_py.model import RobotModel, nominal_model
+from firmware_py.pc104 import UPPER_PERIOD_TICKS     # the node sends UpperBodyTarget on these ticks
 from firmware_py.servo_map import ServoMapper, ServoTable
 
 # The arms' start pose (rad; ifpc.IFPC_ARM_POSE is shoulder 0.3, elbow -1.5). The hand circles
@@ -52,8 +70,21 @@ from firmware_py.servo_map import ServoMapper, ServoTable
 # the 18 s run (model-only sweep, then bus runs: hand error max 15.7 -> 5.05 mm).
 ARM_POSE: dict[str, float] = {"LShoulderPitch": -0.7, "LElbowPitch": -1.22,
                               "RShoulderPitch": -0.7, "RElbowPitch": -1.22}
-UPPER_PERIOD_TICKS = 20          # the node sends UpperBodyTarget when tick % 20 == 0
 PHASES = {"ramp": 0, "settle": 1, "run": 2, "fault": 3}
+
+
+def servo_chain_delay_s(hw: dict, dt_s: float = 0.001, slot_s: float = 0.02, velocity_lag: bool = True) -> float:
+    """How long (s) an arm servo trails the angle the PC104 computed, from the datasheet: the
+    target sent at tick k is latched at k+1 (one tick, dt_s), held for the 20 ms slot (a zero-order
+    hold: slot_s / 2 on average), and the servo follows a moving target by its velocity lag
+    (its motor's torque-speed line, tau_max / speed of drive per rad/s, over its stiffness
+    p_gain: 13.3 ms for the arm servos). The IFPC sends its arm targets this far ahead
+    (IfpcParams.servo_lead_s). Measured (18 s run, trims calibrated): the servos followed the
+    reference 14 ms ahead with the previous 38 ms lead, and 0.3 ms with this one (24.3 ms)."""
+    rows = [hw["rc_servos"][n] for n in UPPER_JOINTS if "Shoulder" in n or "Elbow" in n]
+    lag = float(np.mean([float(r["torque_limit_nm"]) / (float(r["speed_rad_s"]) * float(r["p_gain_nm_per_rad"]))
+                         for r in rows]))
+    return dt_s + 0.5 * slot_s + (lag if velocity_lag else 0.0)
 
 
 @dataclass(frozen=True)
@@ -65,9 +96,14 @@ class IfpcOptions:
     pid_kd: float = 1.0              # as the HuroSot controller: damps the ankle sway
     velocity_feedforward: bool = True   # kd * dq_ref: the D term then acts on the velocity error
     servo_load_compensation: bool = True   # targets offset by the servos' gravity sag + deadband
-    servo_rate_compensation: bool = False  # ... and by their velocity lag (torque-speed line): off,
-                                           # with the 250 rad/s angle estimate it made the 18 s hand
-                                           # error worse (max 5.05 -> 6.45 mm, RMS 3.3 -> 3.8)
+    # ... and by their velocity lag (torque-speed line) instead of leading the targets by it
+    # (servo_chain_delay_s then leaves it out): off, in an 18 s run (trims exact) the hand
+    # error max was 4.43 mm with it against 4.17 mm with the lead
+    servo_rate_compensation: bool = False
+    # the deadband's side under small loads (see _servo_offset; 0: the sign of the load): with the
+    # sign, the upper-arm yaws' near-zero gravity torque flipped their targets by 2 deadbands
+    # (14 mrad) whenever its sign did; 18 s run, trims exact: hand error max 4.17 -> 3.48 mm
+    servo_deadband_creep_s: float = 0.1
     arm_pose: dict[str, float] = field(default_factory=lambda: dict(ARM_POSE))
     # start pose CoM x over the feet centre (m; None: the standing pose's, 12 mm ahead with these
     # arms): the ZMP swings ~+-10 mm about it and the pads reach +-35 mm, so centred is the margin
@@ -79,8 +115,8 @@ class IfpcOptions:
     # momentum terms of eq. 19 (ZMP margin 21 -> 0 mm in an 18 s run), they come from 100 rad/s.
     servo_angle_bandwidth_rad_s: float = 250.0
     servo_rate_bandwidth_rad_s: float = 100.0
-    params: IfpcParams = field(default_factory=lambda: IfpcParams(
-        servo_bandwidth_rad_s=100.0, servo_lead_s=1.5 * 0.02 + 2.0 / 250.0))
+    # servo_lead_s None: the arm chain's own delay from the datasheet (servo_chain_delay_s)
+    params: IfpcParams = field(default_factory=lambda: IfpcParams(servo_bandwidth_rad_s=100.0))
 
 
 class IfpcPc104Controller:
@@ -95,7 +131,12 @@ class IfpcPc104Controller:
         self.robot = robot or nominal_model()
         self.model = model or IfpcModel.from_urdf(hsrv_description.urdf_path())
         hw = self.robot.hardware
-        self.ifpc = IfpcController(self.model, self.opt.params)
+        params = self.opt.params
+        if params.servo_lead_s is None:
+            lead = servo_chain_delay_s(hw, params.dt, params.servo_slot_s,
+                                       velocity_lag=not self.opt.servo_rate_compensation)
+            params = dataclasses.replace(params, servo_lead_s=lead)
+        self.ifpc = IfpcController(self.model, params)
         self.leg_q0, self.upper_q0 = ifpc_start_pose()
         for name, val in self.opt.arm_pose.items():
             self.upper_q0[UPPER_JOINTS.index(name)] = val
@@ -111,9 +152,9 @@ class IfpcPc104Controller:
         self._servo_k = np.array([float(r["p_gain_nm_per_rad"]) for r in rs])
         self._servo_db = np.array([float(r["deadband_us"]) / float(r["us_per_rad"]) for r in rs])
         self._gdata = self.model.model.createData()
-        self._servo_lag_s = np.array([float(r["torque_limit_nm"]) / float(r["speed_rad_s"])
-                                      / float(r["p_gain_nm_per_rad"]) for r in rs])
-        self._last_sent_want = self.upper_power_on.copy()
+        self._servo_damp = np.array([float(r["torque_limit_nm"]) / float(r["speed_rad_s"]) for r in rs])
+        creep = max(self.opt.servo_deadband_creep_s, 1e-9)
+        self._servo_side_tau = self._servo_damp * 2.0 * self._servo_db / creep
         self._offset = np.zeros(len(UPPER_JOINTS))       # added to the targets sent this slot
         self._offset_sent = np.zeros(len(UPPER_JOINTS))  # ... to those the mapper now holds
         self.fsr = FsrZmpEstimator(self.robot)
@@ -171,14 +212,29 @@ class IfpcPc104Controller:
         m = self.model
         q = m.configuration(pin.SE3.Identity(), leg_q, upper_q)
         tau = pin.computeGeneralizedGravity(m.model, self._gdata, q)[m.upper_iv]
-        off = tau / self._servo_k + np.sign(tau) * self._servo_db
         if self.opt.servo_rate_compensation:
             # the servo motor's torque-speed line costs (tau_max / speed) omega of drive: a
-            # servo moving at omega trails its target by that over its stiffness
-            rate = (upper_q - self._last_sent_want) / (UPPER_PERIOD_TICKS * 1e-3)
-            off = off + self._servo_lag_s * rate
-        self._last_sent_want = np.asarray(upper_q, float).copy()
-        return off
+            # servo moving at omega needs that torque on top of the load's, so it trails its
+            # target by it over its stiffness, and its deadband sits on the side of the sum
+            tau = tau + self._servo_damp * self._servo_rate()
+        if self.opt.servo_deadband_creep_s > 0:
+            # inside its deadband a servo only brakes, so a load creeps it across the band at
+            # tau / damping: a load too small to do that within the creep time leaves the side
+            # unknown, and the offset moves toward the middle of the band
+            side = np.clip(tau / self._servo_side_tau, -1.0, 1.0)
+        else:
+            side = np.sign(tau)
+        return tau / self._servo_k + side * self._servo_db
+
+    def _servo_rate(self) -> np.ndarray:
+        """The speeds (16,) rad/s the servos should move at over the coming slot: the IFPC's arm
+        reference velocity (zero before the run and for the joints it does not move)."""
+        rate = np.zeros(len(UPPER_JOINTS))
+        if self.run_tick0 is not None and self.fault is None:
+            ifpc = self.ifpc
+            h = 0.5 * UPPER_PERIOD_TICKS * 1e-3
+            rate[ifpc._arm_u] = ifpc.arm_dq + h * ifpc.arm_ddq
+        return rate
 
     def _send_upper(self, tick: int, leg_q: np.ndarray, upper: np.ndarray) -> np.ndarray:
         """The upper-body targets for the node (offset for the servos' load), and the mirror of

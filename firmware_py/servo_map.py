@@ -5,16 +5,27 @@ clamped to the joint's range, its change per frame is limited to the servo's rat
 target that jumps further would only make the servo lag behind; limiting it here keeps the
 commanded and the real angle together and is counted, AtmegaStatus.RateLimited), then
 pulse = centre + trim + direction * us_per_rad * angle, clamped to the pulse range and rounded
-to whole microseconds. Values from hsrv_hardware.json["rc_servos"] (nominal; the plant's own
-servos differ a little in trim, that is the model error).
+to whole microseconds. Values from hsrv_hardware.json["rc_servos"] (the datasheet), with two
+changes a servo controller makes to it:
+- the trims of this robot from its calibration table (servo_calibration.json next to this
+  module, written by the bench procedure tools/calibrate_servos.py; residual about +-1 us): the
+  datasheet's are nominal, each servo's horn and potentiometer put its zero elsewhere;
+- each joint's angle range narrowed to what the pulse range reaches (500-2500 us at 573 us/rad
+  is +-1.75 rad about the trimmed centre, less than some joints' mechanical limits): an angle
+  beyond it would be commanded, rate-limited and remembered while the pulse stays clipped.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from firmware_py.model import UPPER_JOINTS
+
+CALIBRATION_PATH = Path(__file__).with_name("servo_calibration.json")
 
 
 @dataclass(frozen=True)
@@ -33,14 +44,30 @@ class ServoTable:
     frame_period_s: float = 0.02
 
     @classmethod
-    def from_hardware(cls, hw: dict) -> "ServoTable":
+    def from_hardware(cls, hw: dict, calibration: Path | dict[str, Any] | None = CALIBRATION_PATH
+                      ) -> "ServoTable":
+        """The datasheet table with the calibrated trims (a table dict or a JSON path; a missing
+        file or None: the datasheet's trims) and the angle ranges the pulses reach."""
         rows = [hw["rc_servos"][n] for n in UPPER_JOINTS]
         get = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
-        return cls(centre_us=get("pulse_centre_us"), us_per_rad=get("us_per_rad"),
-                   direction=get("direction"), trim_us=get("trim_us"), min_rad=get("min_rad"),
-                   max_rad=get("max_rad"), pulse_min_us=get("pulse_min_us"),
-                   pulse_max_us=get("pulse_max_us"), speed_rad_s=get("speed_rad_s"),
-                   frame_period_s=float(rows[0].get("frame_period_s", 0.02)))
+        tb = cls(centre_us=get("pulse_centre_us"), us_per_rad=get("us_per_rad"),
+                 direction=get("direction"), trim_us=get("trim_us"), min_rad=get("min_rad"),
+                 max_rad=get("max_rad"), pulse_min_us=get("pulse_min_us"),
+                 pulse_max_us=get("pulse_max_us"), speed_rad_s=get("speed_rad_s"),
+                 frame_period_s=float(rows[0].get("frame_period_s", 0.02)))
+        if isinstance(calibration, Path):
+            calibration = load_calibration(calibration)
+        if calibration:
+            trims = calibration["trim_us"]
+            tb = replace(tb, trim_us=np.array([float(trims.get(n, t)) for n, t in zip(UPPER_JOINTS, tb.trim_us)]))
+        return tb.with_pulse_range_limits()
+
+    def with_pulse_range_limits(self) -> "ServoTable":
+        """The same table with min_rad/max_rad inside the angles the pulse range can command."""
+        a = self.pulse_to_angle(self.pulse_min_us)
+        b = self.pulse_to_angle(self.pulse_max_us)
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        return replace(self, min_rad=np.clip(self.min_rad, lo, hi), max_rad=np.clip(self.max_rad, lo, hi))
 
     def angle_to_pulse(self, angle: np.ndarray) -> np.ndarray:
         """Pulse widths (int us) for angles (rad), range-clamped, no rate limit."""
@@ -51,6 +78,21 @@ class ServoTable:
     def pulse_to_angle(self, pulse_us: np.ndarray) -> np.ndarray:
         """Inverse of angle_to_pulse (rad), for tests and telemetry."""
         return (np.asarray(pulse_us, float) - self.centre_us - self.trim_us) / (self.direction * self.us_per_rad)
+
+
+def load_calibration(path: Path) -> dict[str, Any] | None:
+    """The calibration table at path (None if there is none); a malformed one is a ValueError."""
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        return None
+    try:
+        cal = json.loads(text)
+        if not isinstance(cal.get("trim_us"), dict):
+            raise ValueError("no 'trim_us' table")
+        return cal
+    except (ValueError, AttributeError) as exc:
+        raise ValueError(f"servo calibration {path}: {exc}") from None
 
 
 class ServoMapper:
