@@ -19,8 +19,9 @@ Method (both transports, 8- and 64-byte CAN FD frames):
 - latency variants, interleaved run by run so that the machine's load hits them alike: the
   default bus, a receiver with ``spin_us`` (polls instead of sleeping in epoll; 100 us, shorter
   than the 200 us frame period, and 250 us, longer, so that it never sleeps: the upper bound of
-  what a spin buys, at a whole core), both sides with the garbage collector frozen, each SCHED_FIFO and
-  SCHED_OTHER. Next to p50/p99 each row shows where the tail came from: steal time (the
+  what a spin buys, at a whole core), both sides with the garbage collector frozen, both sides
+  pinned to one CPU ("samecore": the receiver's wake-up then needs no second vCPU to be running;
+  "pin", not run by default: one CPU each), each SCHED_FIFO and SCHED_OTHER. Next to p50/p99 each row shows where the tail came from: steal time (the
   hypervisor ran someone else), the sender's own timer lateness p99 (its sleeps wake late by as
   much when the vCPUs stall), the receiver's runqueue wait per frame (another process had the
   core), garbage collections during the loop, and how many frames over 200 us were "roots"
@@ -60,7 +61,7 @@ _US = 1e6
 
 
 def _bus_kwargs(config: dict) -> dict:
-    return {k: v for k, v in config.items() if k not in ("fifo", "gc", "pin")}
+    return {k: v for k, v in config.items() if k not in ("fifo", "gc", "pin", "pin_parent")}
 
 
 def _set_sched(fifo: bool) -> None:
@@ -187,7 +188,7 @@ class Link:
         """Start one receive phase in the child; the parent runs with the child's schedule."""
         _set_sched(bool(self.config.get("fifo")))
         if self.config.get("pin") is not None:
-            os.sched_setaffinity(0, {1 - self.config["pin"]})
+            os.sched_setaffinity(0, {self.config.get("pin_parent", 1 - self.config["pin"])})
         self.frozen = self.config.get("gc") == "freeze"
         if self.frozen:
             gc.collect()
@@ -364,7 +365,8 @@ VARIANTS = {  # name -> receiver config additions (the parent mirrors fifo/gc/pi
     "base": {},
     "spin": {"spin_us": None},  # filled from --spin-us
     "gcfreeze": {"gc": "freeze"},
-    "pin": {"pin": 1},
+    "pin": {"pin": 1},                       # receiver on CPU 1, sender on CPU 0
+    "samecore": {"pin": 1, "pin_parent": 1},  # both on CPU 1: the wake-up needs no second vCPU
 }
 
 
@@ -456,7 +458,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-remote", action="store_true")
     p.add_argument("--no-fifo", dest="fifo", action="store_false",
                    help="main table and filter phase SCHED_OTHER (default: SCHED_FIFO when permitted, as the nodes run)")
-    p.add_argument("--variants", type=lambda s: [v for v in s.split(",") if v], default=["base", "spin", "gcfreeze"],
+    p.add_argument("--variants", type=lambda s: [v for v in s.split(",") if v], default=["base", "samecore", "spin", "gcfreeze"],
                    help=f"latency variants, comma-separated, of {','.join(VARIANTS)} (empty: none)")
     p.add_argument("--variant-sched", choices=("both", "fifo", "other"), default="both")
     p.add_argument("--spin-us", type=lambda s: [float(x) for x in s.split(",")], default=[100.0, 250.0],

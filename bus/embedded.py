@@ -57,8 +57,10 @@ Latency (benchmarks/bus_throughput.py, this 2-core VM, 5 kHz, both sides SCHED_F
 us one-way, p99 65-180 us in runs where the machine did not stall. The tail is not the bus, and
 the script shows where it comes from: without SCHED_FIFO, runqueue wait behind other processes
 (75-90 % of the late frames; other hurohil nodes run SCHED_FIFO); with it, stalls of the VM that
-delay the sender's own timer wake-ups just as much (1-5 ms, steal time); garbage collection never
-ran in the loops. The opt-in ``spin_us`` (python-can config key ``spin_us``, capped at 1 ms)
+delay the sender's own timer wake-ups just as much (1-5 ms, steal time; a SCHED_FIFO busy loop
+alone here loses 1-3 ms about ten times a second); garbage collection never ran in the loops.
+Placement matters on a VM: with sender and receiver pinned to one CPU, a frame never waits for a
+second vCPU to be scheduled, and under 12-24 % steal p99 fell from 1-4 ms to 190-430 us. The opt-in ``spin_us`` (python-can config key ``spin_us``, capped at 1 ms)
 makes ``recv()`` poll for that long before it sleeps in epoll: it only helps frames that arrive
 within the spin, and costs the core meanwhile (spin 100 us at 5 kHz: the same p99 at 4x the CPU;
 a spin longer than the frame period, i.e. never sleeping: p50 -10 us, but at SCHED_FIFO it runs
