@@ -10,7 +10,8 @@ duties are computed OUTSIDE the timed region (that is the firmware's work). One 
 set_dc_duty + (every 20th tick) latch_servo_pulses + step() + read_encoders + read_fsr_adc +
 read_imu: every motor, servo, FSR, IMU and encoder model plus PyBullet's step. The first 500
 ticks (settling) are not timed. Also printed: the median of PyBullet's stepSimulation alone
-inside those ticks, so the models' share is visible, and the thread CPU time per tick (what the
+inside those ticks, so the models' share is visible (and of World.read, the per-tick PyBullet
+queries with the pad-force assignment), and the thread CPU time per tick (what the
 tick costs this process, less swayed by other load than wall time). Each figure is the median over --repeats runs; the
 machine is shared, so expect noise and quote p50/p99, not the max.
 
@@ -45,15 +46,22 @@ def physics_tick(ticks: int, warmup: int = 500, seed: int = 0) -> dict:
     dts, cpus, steps = [], [], []
     clock = time.perf_counter
     cpu = time.thread_time
-    world_step = h.world.step
-    last = [0.0]
+    world_step, world_read = h.world.step, h.world.read
+    last = [0.0, 0.0]
+    reads = []
 
     def timed_step() -> None:          # PyBullet's stepSimulation alone, inside the tick
         t = clock()
         world_step()
         last[0] = clock() - t
 
+    def timed_read() -> None:          # World.read: the joint/link/contact queries + pad forces
+        t = clock()
+        world_read()
+        last[1] = clock() - t
+
     h.world.step = timed_step
+    h.world.read = timed_read
     for k in range(warmup + ticks):
         q = h.read_encoders()
         v += 0.2 * ((q - prev) / h.DT - v)
@@ -74,11 +82,13 @@ def physics_tick(ticks: int, warmup: int = 500, seed: int = 0) -> dict:
             dts.append(t1 - t0)
             cpus.append(c1 - c0)
             steps.append(last[0])
+            reads.append(last[1])
     fell = h.ground_truth().fell
     h.close()
     us = np.array(dts) * 1e6
     return {"ticks": ticks, "median_us": float(np.median(us)), "p90_us": float(np.percentile(us, 90)),
             "p99_us": float(np.percentile(us, 99)), "cpu_median_us": float(np.median(cpus) * 1e6), "step_only_median_us": float(np.median(steps) * 1e6),
+            "read_median_us": float(np.median(reads) * 1e6),
             "fell": bool(fell)}
 
 
@@ -200,7 +210,8 @@ def main(argv: list[str] | None = None) -> int:
         print("plant_speed: --ticks must be >= 100 and --repeats >= 1", file=sys.stderr)
         return 2
     runs = [physics_tick(args.ticks) for _ in range(args.repeats)]
-    res = {k: statistics.median(r[k] for r in runs) for k in ("median_us", "p90_us", "p99_us", "cpu_median_us", "step_only_median_us")}
+    res = {k: statistics.median(r[k] for r in runs) for k in ("median_us", "p90_us", "p99_us", "cpu_median_us", "step_only_median_us",
+                                                         "read_median_us")}
     res["real_time_factor"] = 1000.0 / res["median_us"]
     res["target_median_us"] = 200.0
     res["meets_target"] = res["median_us"] <= 200.0
@@ -217,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  thread CPU time per tick: median {res['cpu_median_us']:.0f} us (less sensitive to other processes)")
     print(f"  PyBullet stepSimulation alone: median {res['step_only_median_us']:.0f} us"
           f"  (hardware models and reads: {res['median_us'] - res['step_only_median_us']:.0f} us)")
+    print(f"  of which World.read (joint, link and contact queries + pad forces): median {res['read_median_us']:.0f} us")
     if res["fell"]:
         print("  warning: the robot fell during the run; figures are not for standing")
     if lock is None:

@@ -72,17 +72,18 @@ class FsrBoard:
         band = p.hysteresis_band_n
         fsat, ex, g1, g0, rm = p.f_sat, p.exponent, 1.0 / p.r_at_1n, 1.0 / p.r_open, p.divider
         amax, h, sig = p.adc_max, p.hysteresis, p.noise_counts
-        s, last, tanh = self.s, self._f_last, math.tanh
-        out = []
-        for i, (f, gain, n) in enumerate(zip(force_n, self._gain, self._noise.next_list())):
+        tanh = math.tanh
+        s_new, f_new, out = [], [], []
+        for f, last, s, gain, n in zip(force_n, self._f_last, self.s, self._gain, self._noise.next_list()):
             f = f if f > 0.0 else 0.0
-            v = s[i] - (f - last[i]) / band
-            si = s[i] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
-            last[i] = f
-            fs = fsat * tanh(f * gain * (1.0 + h * si) / fsat)
-            rg = rm * (fs ** ex * g1 + g0)
+            s = s - (f - last) / band
+            s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+            s_new.append(s)
+            f_new.append(f)
+            rg = rm * ((fsat * tanh(f * gain * (1.0 + h * s) / fsat)) ** ex * g1 + g0)
             c = round(rg / (1.0 + rg) * amax + sig * n)
             out.append(0 if c < 0 else (amax if c > amax else c))
+        self.s, self._f_last = s_new, f_new
         return out
 
 

@@ -367,6 +367,7 @@ class World:
         pb.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         for n, q in joints.items():
             pb.resetJointState(self.robot, self.joint_index[n], q, 0.0, physicsClientId=c)
+        self.read()                            # the sampled state follows the teleport
 
     @property
     def total_mass(self) -> float:
@@ -398,24 +399,23 @@ class World:
         """Normal force (N) on each FSR pad (DBC order) from robot contact points (pb.getContactPoints
         tuples) and the two foot link states (pb.getLinkState tuples): see the module docstring."""
         forces = [0.0] * len(self.pad_names)
-        frames = [None, None]
+        if not contacts:
+            return forces
         slot = self._foot_slot
+        feet = (self._foot_frame(0, foot_states[0]), self._foot_frame(1, foot_states[1]))
         for cp in contacts:
             k = slot.get(cp[3])
             if k is None:
                 continue
-            fr = frames[k]
-            if fr is None:
-                fr = frames[k] = self._foot_frame(k, foot_states[k])
-            ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz, zcap, mx, my, pad = fr
+            ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz, zcap, mx, my, pad = feet[k]
             p = cp[5]                              # the point on the robot's shape, world
             dx, dy, dz = p[0] - ox, p[1] - oy, p[2] - oz
             if dx * zx + dy * zy + dz * zz > zcap:
                 continue                           # above the pads' lower caps: the sole plate
-            i = pad[2 * (dx * xx + dy * xy + dz * xz < mx) + (dx * yx + dy * yy + dz * yz < my)]
             n, a, b = cp[7], cp[11], cp[13]        # normal and friction force, along the sole normal
-            forces[i] += (cp[9] * (n[0] * zx + n[1] * zy + n[2] * zz) + cp[10] * (a[0] * zx + a[1] * zy + a[2] * zz)
-                          + cp[12] * (b[0] * zx + b[1] * zy + b[2] * zz))
+            forces[pad[2 * (dx * xx + dy * xy + dz * xz < mx) + (dx * yx + dy * yy + dz * yz < my)]] += (
+                cp[9] * (n[0] * zx + n[1] * zy + n[2] * zz) + cp[10] * (a[0] * zx + a[1] * zy + a[2] * zz)
+                + cp[12] * (b[0] * zx + b[1] * zy + b[2] * zz))
         return forces
 
     @property
