@@ -61,6 +61,7 @@ class GaitParams:
     foot_y_m: float | None = None  # lateral offset of each sole centre; None = the hip offset
     # (the standing pose's; a narrower stance, e.g. 0.036, needs less sway: 4.1 mm ZMP margin
     # instead of 3.8 and T_z0 2105 instead of 2288, but the plan assumes the feet start there)
+    swing_via: int = 9             # via points per swing (3: lift-off, top, touch-down; see swing_via_points)
     dt: float = 0.001              # PC104 period
 
     def __post_init__(self) -> None:
@@ -71,6 +72,8 @@ class GaitParams:
             raise ValueError("rise_s, swing_s, land_s must be > 0 and sum to at most support_s")
         if self.first_swing not in ("L", "R") or self.n_steps < 0:
             raise ValueError("first_swing must be 'L' or 'R' and n_steps >= 0")
+        if self.swing_via < 3:
+            raise ValueError(f"swing_via must be >= 3, got {self.swing_via}")
         if not (0.0 < self.dt <= 0.01):
             raise ValueError("dt must be in (0, 0.01] s")
 
@@ -119,6 +122,28 @@ def _spline_hold(t_via: np.ndarray, y_via: np.ndarray, t: np.ndarray) -> np.ndar
     return cs(np.clip(t, t_via[0], t_via[-1]))
 
 
+def swing_via_points(a: float, b: float, n_via: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Via points of one swing over [a, b] s: times, forward fraction (0 -> 1), height fraction.
+
+    n_via = 3 is the plain reading of section 2.1 (lift-off, top of the swing, touch-down, a
+    clamped spline through them): zero velocity at both ends but not zero acceleration, so the
+    foot's horizontal acceleration, hence the yaw moment T_z0 of eq. 3 and the ZMP, jump at
+    lift-off and at touch-down (T_z0 0 -> ~2300 kg cm^2/s^2 in one ms here). No arm on a 20 ms,
+    rate-limited RC servo can cancel a step, and the real legs, lagging the plan, hit the ground
+    with it. n_via >= 5 inserts via points (the section's "another via points can be inserted
+    easily") on smooth lift-off / landing profiles: forward 10 s^3 - 15 s^4 + 6 s^5 and height
+    64 s^3 (1 - s)^3, both with zero velocity and acceleration at both ends, so the foot leaves
+    and lands softly and T_z0 starts and ends at zero. The clamped spline through those points
+    keeps a small residual acceleration at the ends (it falls with n_via).
+    """
+    if n_via < 3:
+        raise ValueError(f"swing_via needs at least 3 via points, got {n_via}")
+    s = np.linspace(0.0, 1.0, n_via)
+    if n_via == 3:
+        return a + (b - a) * s, s, np.array([0.0, 1.0, 0.0])
+    return a + (b - a) * s, s ** 3 * (10 - 15 * s + 6 * s ** 2), 64.0 * s ** 3 * (1 - s) ** 3
+
+
 def _step_table(p: GaitParams, foot_y: float):
     """Per step: (t_start, swing side, x_from, x_to, support side, support x)."""
     x = {"L": 0.0, "R": 0.0}
@@ -150,8 +175,9 @@ def _feet_and_phase(p: GaitParams, t: np.ndarray, foot_y: float, steps):
         feet[sw][after, 0] = x1
         inside = (t >= a) & (t <= b)
         ti = t[inside]
-        feet[sw][inside, 0] = _spline_hold(np.array([a, m, b]), np.array([x0, 0.5 * (x0 + x1), x1]), ti)
-        feet[sw][inside, 2] = _spline_hold(np.array([a, m, b]), np.array([0.0, p.foot_height_m, 0.0]), ti)
+        tv, sx, sz = swing_via_points(a, b, p.swing_via)
+        feet[sw][inside, 0] = _spline_hold(tv, x0 + (x1 - x0) * sx, ti)
+        feet[sw][inside, 2] = _spline_hold(tv, p.foot_height_m * sz, ti)
         phase[(t > a) & (t < b)] = PHASE_SWING_L if sw == "L" else PHASE_SWING_R
     return feet, phase
 

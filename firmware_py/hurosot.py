@@ -51,6 +51,27 @@ class HuroSotOptions:
     calib_s: float = 0.2
     comp_theta_max_rad: float = 0.6       # x (hip pivot) clamp; roll keeps 0.35 rad
     roll_compensation_walking: bool = False   # y compensation while walking (see below)
+    gait: GaitParams | None = None        # walk: the gait (None: Table 1 with `steps` steps)
+    pid: PidGains | None = None           # joint PID gains (None: walk_pid_gains / stand_pid_gains)
+    velocity_ff: bool = True              # feed the plan's joint speeds forward (see update)
+
+
+def stand_pid_gains() -> PidGains:
+    """Joint PID gains standing (tilt-board): kd above the default, the robot's sway on its
+    ankles (~3 Hz) needs damping, or the compensation loop excites it."""
+    return PidGains(kd=1.0)
+
+
+def walk_pid_gains() -> PidGains:
+    """Joint PID gains walking: as standing, without the integral term. In double support the
+    two legs and the ground close a kinematic loop, and 12 position loops with integral action
+    on a closed chain have no unique equilibrium: each integrator winds up against the other
+    leg's tracking error (up to i_limit, 1.5 N m), the legs twist against each other, and when a
+    foot unloads the stored torsion lets go as a yaw slip of the feet. In-process, 4 Table 1
+    steps: plant-measured yaw moment peak (20 ms mean) 6540 -> 2700 kg cm^2/s^2 with arm swing,
+    5300 -> 3250 without. The quasi-static feedforward (plan.tau_ff) carries the gravity load
+    the integral would otherwise learn."""
+    return PidGains(kd=1.0, ki=0.0)
 
 
 def hip_pendulum(model: RobotModel, leg_q: np.ndarray) -> PendulumParams:
@@ -89,14 +110,23 @@ class HuroSotController:
         self.model = model or nominal_model()
         m = self.model
         if options.motion == "walk":
-            self.plan: GaitPlan = plan_walk(m, GaitParams(n_steps=options.steps), arm_swing=options.arm_swing)
+            gait = options.gait if options.gait is not None else GaitParams(n_steps=options.steps)
+            self.plan: GaitPlan = plan_walk(m, gait, arm_swing=options.arm_swing)
         else:
             self.plan = plan_standing(m, options.stand_s, com_x_m=options.zmp_x_m,
                                       zmp_des_xy=(options.zmp_x_m, 0.0))
         self.fsr = FsrZmpEstimator(m)
-        # kd above the default: the robot's sway on its ankles (~3 Hz) needs damping, or the
-        # compensation loop excites it
-        self.pid = JointPid(MotorParams.from_hardware(m.hardware), PidGains(kd=1.0))
+        motor = MotorParams.from_hardware(m.hardware)
+        gains = options.pid or (walk_pid_gains() if options.motion == "walk" else stand_pid_gains())
+        self.pid = JointPid(motor, gains)
+        # velocity feedforward: the torque the PID's damping and the motor's back-EMF take at the
+        # plan's joint speed (N m per rad/s), so that the joints do not lag the plan by
+        # (kd + b_emf) / kp ~ 35 ms (D acts on the measured speed only). Walking, in-process: the
+        # swing foot's lag behind the plan 32 -> 5 ms, so the legs' yaw moment comes when the
+        # plan (and the arm swing that cancels it) says; plant-measured yaw peak (20 ms mean, arm
+        # swing) 2700 -> 2040 kg cm^2/s^2. Standing plans have zero joint speeds: no change.
+        self._qd_plan = np.gradient(self.plan.leg_q, self.plan.dt, axis=0) if options.velocity_ff else None
+        self._b_ff = self.pid.kd + motor.gear ** 2 * motor.efficiency * motor.kt * motor.ke / motor.resistance
         pend_x = hip_pendulum(m, self.plan.leg_q[0]) if options.pivot == "hip" else m.upper_body_pendulum("pitch")
         self.comp_x = AxisCompensator(pend_x, CompensatorConfig.for_motion(
             options.motion, theta_max_rad=options.comp_theta_max_rad))
@@ -181,6 +211,8 @@ class HuroSotController:
         tau_ff = None                      # the plan's quasi-static torques, faded in with the ramp
         if plan.tau_ff is not None:
             tau_ff = plan.tau_ff[i] * (ramp_a if phase == "ramp" else 1.0)
+        if self._qd_plan is not None and phase == "run":
+            tau_ff = self._b_ff * self._qd_plan[i] + (0.0 if tau_ff is None else tau_ff)
         duty = self.pid.update(q_des, s.leg_q, tau_ff)
         meas = zmp.zmp_xy if zmp.valid else np.full(2, math.nan)
         yaw = float(plan.yaw_moment[i]) if phase == "run" else 0.0

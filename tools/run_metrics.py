@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 NM_TO_KGCM2S2 = 1e4          # 1 N m = 1 kg m^2/s^2 = 1e4 kg cm^2/s^2
-YAW_SMOOTH_S = 0.02          # moving average before taking the plant-measured yaw peak (impacts)
+YAW_MA_S = 0.02              # window of the force-plate-like yaw figure, yaw_moment_peak_ma20ms_kgcm2s2
 
 
 def _load(path: Path) -> dict[str, np.ndarray] | None:
@@ -70,14 +70,33 @@ def zmp_errors(fw: dict[str, np.ndarray], plant: dict[str, np.ndarray] | None, f
 
 def yaw_metrics(fw: dict[str, np.ndarray] | None, plant: dict[str, np.ndarray] | None,
                 from_s: float = 0.0) -> dict[str, float | None]:
-    out: dict[str, float | None] = {"yaw_moment_peak_kgcm2s2": None, "yaw_moment_peak_planned_kgcm2s2": None,
+    """Ground yaw moment figures (kg cm^2/s^2, the paper's unit), plant-measured and planned.
+
+    yaw_moment_peak_kgcm2s2: max |T_z| of the plant's ground truth (plant/ground_truth.py: the
+    contact forces' moment about the feet-frame z axis through the ZMP), unfiltered, every 1 ms
+    sample from `from_s` on. It is dominated by single-sample contact-solver impulses (standing
+    still, no motion at all: ~940 peak, ~260 RMS; at a touch-down up to ~18000 for 1-2 ms).
+    yaw_moment_peak_ma20ms_kgcm2s2: the same after a centred 20 ms moving average, the figure
+    the yaw scenario is judged by. Why 20 ms: it is the arms' control period (the RC servos take
+    one pulse per 20 ms, so nothing the arm swing does or could do is finer), the average's first
+    zero is at 50 Hz, far above the gait's content (the Table 1 cycle is 1.6 s, rise and landing
+    0.15 s: a few Hz), and a force plate under a walking robot is read the same way (finite
+    bandwidth, low-passed at tens of Hz). The paper's Figs. 4-5 are the planner's eq. 3, not a
+    measurement; those are the *_planned figures (the firmware's log, no filter).
+    yaw_moment_rms_kgcm2s2: unfiltered RMS over the same window.
+    """
+    out: dict[str, float | None] = {"yaw_moment_peak_kgcm2s2": None, "yaw_moment_peak_ma20ms_kgcm2s2": None,
+                                    "yaw_moment_rms_kgcm2s2": None, "yaw_moment_peak_planned_kgcm2s2": None,
                                     "yaw_moment_peak_planned_noswing_kgcm2s2": None}
     if plant is not None and "yaw_moment" in plant:
         t = plant["t"]
-        y = _smooth(np.asarray(plant["yaw_moment"], dtype=float).ravel(), int(YAW_SMOOTH_S / 1e-3))
+        raw = np.asarray(plant["yaw_moment"], dtype=float).ravel()
+        ma = _smooth(raw, int(round(YAW_MA_S / 1e-3)))
         sel = t >= from_s
         if sel.any():
-            out["yaw_moment_peak_kgcm2s2"] = float(np.max(np.abs(y[sel])) * NM_TO_KGCM2S2)
+            out["yaw_moment_peak_kgcm2s2"] = float(np.max(np.abs(raw[sel])) * NM_TO_KGCM2S2)
+            out["yaw_moment_peak_ma20ms_kgcm2s2"] = float(np.max(np.abs(ma[sel])) * NM_TO_KGCM2S2)
+            out["yaw_moment_rms_kgcm2s2"] = float(np.sqrt(np.mean(raw[sel] ** 2)) * NM_TO_KGCM2S2)
     if fw is not None and "yaw_planned" in fw:
         out["yaw_moment_peak_planned_kgcm2s2"] = float(np.nanmax(np.abs(fw["yaw_planned"])) * NM_TO_KGCM2S2)
     if fw is not None and "yaw_planned_noswing" in fw:
