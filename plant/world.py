@@ -52,9 +52,23 @@ Choices (DESIGN section 5):
   plate's edge. The sole frame = ankle-roll link frame x the fixed
   l_foot/r_foot joint transform read from the URDF by the merge. Against the old sensors:
   the pads' own 2 g weight is no longer in the reading (it was the only bias, 0.02 N a pad).
-- Collision filter: every robot link is in its own group and masked against it, so the
-  broadphase never pairs two robot links (PyBullet already skipped those pairs in the
+- Collision filter: every robot link is in one group masked against itself (ROBOT_GROUP), so
+  the broadphase never pairs two robot links (PyBullet already skipped those pairs in the
   narrowphase: no self collision, so no change in physics): 196 -> 179 us.
+- What the two changes cost in fidelity (standing 5 s / tilt-board 5 deg / push 6 N, seed 0,
+  old -> new, the same PD): base pose after 5 s identical to 1 um; FSR-ADC ZMP vs true ZMP RMS
+  0.64 -> 0.62 mm, 0.88 -> 0.87 mm, 0.89 -> 0.90 mm; true pad-force sum vs m g, max deviation
+  standing 1.21 -> 0.96 % (the pad weight); true ZMP at the end of the tilt -14.56 -> -14.59 mm.
+- Where a physics tick goes now (thread CPU, medians, standing, machine shared, load ~4):
+  stepSimulation 147 us (perf: contact-row setup ~half of it, calcAccelerationDeltasMultiDof
+  alone a third; collision detection ~15 %, of which AABB updates 12 %; the articulated-body
+  forward dynamics ~13 %; solver iterations ~10 %); PyBullet queries 42 us (getJointStates 28
+  joints 17, getLinkStates torso + feet 9, getContactPoints 10, setJointMotorControlArray 7);
+  the models in plain floats 65 us (duty 6, motor + servo torques 14, pad forces 14, FSR chain
+  12, IMU 8, the read_* arrays 10). Total ~255 us (was ~410 us).
+  Not done, each a physics change for the lead to decide: no collision shapes on the arms
+  (they only touch the ground after a fall): step -9 us; wrist rolls and grippers (4 of the 16
+  servos, 30 g links) simulated outside PyBullet: 28 -> 24 links, step -26 us.
 - Measured and NOT used (no gain here): enableConeFriction=0 (181 us), numSolverIterations 10
   or 200 (175 / 172 us: the solver stops on its residual, the setup is the cost),
   deterministicOverlappingPairs=0 (184 us), a box floor instead of the plane (183 us).
