@@ -184,7 +184,10 @@ def _is_live_socket(path: str) -> bool | None:
 # seqlock), u32 entry count (_FLT_ALL: no filters, accept everything), then count entries of
 # (u32 id, u32 mask, u8 kinds: 1 = standard frames, 2 = extended frames). The receiver keeps
 # applying python-can's filters after recv(), so a frame sent before a sender saw an update is
-# still filtered correctly; a board a sender cannot read means "accept everything".
+# still filtered correctly; a board a sender cannot read means "accept everything". The seqlock
+# relies on the stores of one writer becoming visible in order, as on x86-64 (TSO), this
+# project's machine; on weaker memory models a sender reading a board mid-update could skip a
+# frame the new filters pass (the window is one set_filters() call).
 _FLT_HDR = struct.Struct("<II")
 _FLT_ENT = struct.Struct("<IIB3x")
 _FLT_ALL = 0xFFFFFFFF
