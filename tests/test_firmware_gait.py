@@ -7,7 +7,7 @@ import pytest
 
 from firmware_py.arm_swing import arm_displacement
 from firmware_py.gait import (PHASE_SWING_L, PHASE_SWING_R, GaitParams, plan_standing, plan_walk,
-                              support_margin)
+                              support_margin, swing_via_points)
 from firmware_py.leg_ik import IKError, leg_ik, legs_ik
 from firmware_py.model import GRAVITY, UPPER_JOINTS, nominal_model
 from firmware_py.multibody import NM_TO_KGCM2S2, yaw_moment_eq3, zmp_eq2
@@ -200,7 +200,35 @@ def test_standing_plan_puts_the_com_where_asked(model):
     assert q.index(10**9) == len(q) - 1 and q.index(-5) == 0
 
 
-@pytest.mark.parametrize("kw", [dict(cycle_s=1.0), dict(rise_s=0.5), dict(first_swing="X"), dict(dt=0.0)])
+def test_swing_via_points_profiles():
+    t, sx, sz = swing_via_points(1.0, 1.5, 9)
+    assert t[0] == 1.0 and t[-1] == 1.5 and np.all(np.diff(t) > 0)
+    assert sx[0] == 0.0 and sx[-1] == pytest.approx(1.0) and np.all(np.diff(sx) > 0)
+    assert sz[0] == 0.0 and sz[-1] == pytest.approx(0.0) and sz[4] == pytest.approx(1.0)
+    t3, sx3, sz3 = swing_via_points(1.0, 1.5, 3)          # the plain reading: lift-off, top, touch-down
+    np.testing.assert_allclose(sx3, [0.0, 0.5, 1.0])
+    np.testing.assert_allclose(sz3, [0.0, 1.0, 0.0])
+    with pytest.raises(ValueError):
+        swing_via_points(1.0, 1.5, 2)
+
+
+def test_soft_lift_off_and_landing(model):
+    """With the inserted via points the foot leaves and lands with (nearly) zero acceleration,
+    so the planned yaw moment T_z0 has no step at lift-off; the 3-point spline jumps there."""
+    out = {}
+    for n in (3, 9):
+        p = plan_walk(model, GaitParams(n_steps=2, swing_via=n), arm_swing=False)
+        sw = np.flatnonzero(p.phase == PHASE_SWING_L)
+        acc = np.gradient(np.gradient(p.foot_L[:, 0], p.dt), p.dt)
+        tz = p.yaw_moment_no_swing
+        out[n] = (abs(acc[sw[0]]) / np.max(np.abs(acc[sw])), abs(acc[sw[-1]]) / np.max(np.abs(acc[sw])),
+                  np.max(np.abs(np.diff(tz))) / np.max(np.abs(tz)))
+    assert out[3][0] > 0.7 and out[3][1] > 0.7 and out[3][2] > 0.2
+    assert out[9][0] < 0.12 and out[9][1] < 0.12 and out[9][2] < 0.08
+
+
+@pytest.mark.parametrize("kw", [dict(cycle_s=1.0), dict(rise_s=0.5), dict(first_swing="X"), dict(dt=0.0),
+                                dict(swing_via=2)])
 def test_bad_gait_params(kw):
     with pytest.raises(ValueError):
         GaitParams(**kw)
