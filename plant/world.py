@@ -60,9 +60,10 @@ Choices (DESIGN section 5):
   0.64 -> 0.62 mm, 0.88 -> 0.87 mm, 0.89 -> 0.90 mm; true pad-force sum vs m g, max deviation
   standing 1.21 -> 0.96 % (the pad weight); true ZMP at the end of the tilt -14.56 -> -14.59 mm.
 - Where a physics tick goes now (thread CPU, medians, standing, machine shared, load ~4):
-  stepSimulation 147 us (perf: contact-row setup ~half of it, calcAccelerationDeltasMultiDof
-  alone a third; collision detection ~15 %, of which AABB updates 12 %; the articulated-body
-  forward dynamics ~13 %; solver iterations ~10 %); PyBullet queries 42 us (getJointStates 28
+  stepSimulation 147 us (perf --call-graph dwarf, shares of the step: contact-row setup 46 %
+  (friction rows 30, normal rows 16; calcAccelerationDeltasMultiDof alone 33), collision
+  detection 18 % (AABB updates 11), articulated-body forward dynamics 15 %, solver iterations
+  9 %, sorting the 56 idle motor/limit constraints by island 4 %); PyBullet queries 42 us (getJointStates 28
   joints 17, getLinkStates torso + feet 9, getContactPoints 10, setJointMotorControlArray 7);
   the models in plain floats 65 us (duty 6, motor + servo torques 14, pad forces 14, FSR chain
   12, IMU 8, the read_* arrays 10). Total ~255 us (was ~410 us).
