@@ -30,11 +30,13 @@ over the commanded angles less those offsets (see IfpcOptions).
 What the hand error of the 18 s run is made of (issue 6, measured with the plant's truth through
 the firmware's kinematics; before -> after this design): servo trims 11-16 mrad on the shoulder
 pitches and upper-arm yaws (-> calibrated, +-1 us); the servos led the arm reference by 14 ms
-(38 ms lead -> 24.3 ms); yaw targets flipping by 2 deadbands (-> middle of the band); the legs'
-tracking error moving the torso (-> hands' base from the encoders, IfpcParams.hand_base). What
-remains (max 3.5 mm): deadband free play of the joints no load presses to one side, chiefly the
-waist roll (~8 mrad, both hands ~1.6 mm sideways) and the shoulder rolls, elbow deadband sides
-during motion, and the 1 us pulse resolution (1.7 mrad).
+(38 ms lead -> 24.3 ms); yaw targets flipping by 2 deadbands (-> middle of the band); the
+elbows' deadband side while they swing (-> side of load plus speed term); the legs' tracking
+error moving the torso (-> hands' base from the encoders, IfpcParams.hand_base). What remains
+(max ~3.1 mm): deadband free play of the joints no load presses to one side, chiefly the waist
+roll (an inverted pendulum: it rests at a band edge, -8 mrad, both hands ~1.6 mm sideways, and
+the hanging arms' rolls follow it; closing a loop on it, even on the plant's true angle, made it
+hunt across the band: 18.6 mrad std, hand max 9 mm), and the 1 us pulse resolution (1.7 mrad).
 
 Fault (diag["fault"], e.g. the legs near a singularity): the controller stops calling the IFPC
 for good and holds the leg references where the IFPC brought them to rest, arms held; the fault
@@ -104,6 +106,9 @@ class IfpcOptions:
     # sign, the upper-arm yaws' near-zero gravity torque flipped their targets by 2 deadbands
     # (14 mrad) whenever its sign did; 18 s run, trims exact: hand error max 4.17 -> 3.48 mm
     servo_deadband_creep_s: float = 0.1
+    # ... and from the load plus the motor's speed term (see _servo_offset): the elbows' drive
+    # changes sign while they swing; 18 s run: hand error max 3.53 -> 3.07 mm, RMS 2.20 -> 2.07
+    servo_deadband_rate_side: bool = True
     arm_pose: dict[str, float] = field(default_factory=lambda: dict(ARM_POSE))
     # start pose CoM x over the feet centre (m; None: the standing pose's, 12 mm ahead with these
     # arms): the ZMP swings ~+-10 mm about it and the pads reach +-35 mm, so centred is the margin
@@ -207,8 +212,9 @@ class IfpcPc104Controller:
     def _servo_offset(self, leg_q: np.ndarray, upper_q: np.ndarray) -> np.ndarray:
         """Target offsets (16,) rad that put loaded servos where they are asked to be: the
         holding torque of gravity at this posture (nominal model, torso upright) over the
-        servo's stiffness, plus its deadband on the load's side. What it cannot know: the
-        servos' trim spread (+-8 us, ~14 mrad) and the arms' inertial load."""
+        servo's stiffness, plus its deadband on the side of the servo's drive. What it cannot
+        know: the arms' inertial load and where an unloaded servo sits in its deadband (the trims
+        are calibrated: servo_map)."""
         m = self.model
         q = m.configuration(pin.SE3.Identity(), leg_q, upper_q)
         tau = pin.computeGeneralizedGravity(m.model, self._gdata, q)[m.upper_iv]
@@ -217,13 +223,18 @@ class IfpcPc104Controller:
             # servo moving at omega needs that torque on top of the load's, so it trails its
             # target by it over its stiffness, and its deadband sits on the side of the sum
             tau = tau + self._servo_damp * self._servo_rate()
+        drive = tau
+        if self.opt.servo_deadband_rate_side and not self.opt.servo_rate_compensation:
+            # a moving servo's drive is the load's plus its motor's speed term: the sign of the
+            # sum puts the deadband (the lead already covers the speed term's sag)
+            drive = tau + self._servo_damp * self._servo_rate()
         if self.opt.servo_deadband_creep_s > 0:
             # inside its deadband a servo only brakes, so a load creeps it across the band at
             # tau / damping: a load too small to do that within the creep time leaves the side
             # unknown, and the offset moves toward the middle of the band
-            side = np.clip(tau / self._servo_side_tau, -1.0, 1.0)
+            side = np.clip(drive / self._servo_side_tau, -1.0, 1.0)
         else:
-            side = np.sign(tau)
+            side = np.sign(drive)
         return tau / self._servo_k + side * self._servo_db
 
     def _servo_rate(self) -> np.ndarray:
