@@ -121,7 +121,8 @@ def print_summary(m: dict[str, Any]) -> None:
             return ", ".join(f"{k} {fmt(x)}" for k, x in v.items())
         return str(v)
     for key in ("sim_s", "wall_s", "realtime_factor", "fell", "zmp_x_err_rms_mm", "zmp_y_err_rms_mm",
-                "zmp_fsr_vs_truth_rms_mm", "yaw_moment_peak_kgcm2s2", "yaw_moment_peak_planned_kgcm2s2",
+                "zmp_fsr_vs_truth_rms_mm", "yaw_moment_peak_kgcm2s2", "yaw_moment_peak_ma20ms_kgcm2s2",
+                "yaw_moment_peak_planned_kgcm2s2",
                 "steps", "heading_drift_deg", "grf_x_rms_err_N", "grf_z_rms_err_N", "zmp_margin_min_mm",
                 "hand_err_after_1s_mm", "deadline_misses", "frames", "trace"):
         if key in m:
