@@ -177,6 +177,14 @@ class PlantHardware:
     def read_imu(self) -> tuple[np.ndarray, np.ndarray]:
         return self.imu.read()
 
+    def read_feedback(self) -> tuple[list[float], list[int], list[float]]:
+        """The three feedback frames' payloads as fresh plain lists: encoders (12, rad), FSR ADC
+        counts (8) and IMU (gyro xyz rad/s, accel xyz m/s^2): the plant node's per-tick path,
+        where building numpy arrays only to unpack them again cost ~10 us a tick."""
+        if self._enc is None:
+            self._enc = self.encoder.read_list(self.world.q_list[:12])
+        return list(self._enc), list(self._fsr_counts), [*self.imu._g, *self.imu._f]
+
     def ground_truth(self) -> GroundTruth:
         gt = measure(self.world, self.tick * self.DT, self.world.pad_force, self._fell,
                      self.scenario.board_angle(self.world))

@@ -83,6 +83,7 @@ class Hardware(Protocol):
     def read_encoders(self) -> np.ndarray: ...
     def read_fsr_adc(self) -> np.ndarray: ...
     def read_imu(self) -> tuple[np.ndarray, np.ndarray]: ...
+    def read_feedback(self) -> tuple[list[float], list[int], list[float]]: ...
     def ground_truth(self) -> Any: ...
     def close(self) -> None: ...
 
@@ -177,10 +178,14 @@ class _Writer:
                 return False
         return True
 
-    def encode(self, tick: int, values: np.ndarray) -> can.Message:
-        v = np.asarray(values, dtype=float)
+    def encode(self, tick: int, values: np.ndarray | list[float]) -> can.Message:
+        """The frame for `values` in the writer's signal order (a list, or an array)."""
         tick &= 0xFFFFFFFF
-        data = self._pack_fast(tick, v) if self.fast else self._pack_cantools(tick, v)
+        if self.fast:
+            assert self._pack is not None
+            data = self._pack([tick, *values])
+        else:
+            data = self._pack_cantools(tick, np.asarray(values, dtype=float))
         return can.Message(arbitration_id=self.msg.frame_id, is_extended_id=False, is_fd=True,
                            bitrate_switch=True, data=data, dlc=len(data), check=False)
 
@@ -430,20 +435,17 @@ class PlantNode:
             if self.send_errors <= 5:
                 log.warning("send failed (%s); further send failures are only counted", exc)
 
-    def _publish(self, k: int, announce: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        hw = self.hw
-        enc = hw.read_encoders() if not announce else self._last_sensors[0]
-        fsr = hw.read_fsr_adc() if not announce else self._last_sensors[1]
+    def _publish(self, k: int, announce: bool = False) -> tuple[list, list, list]:
+        """SimTick(k) and the three feedback frames; returns (encoders, FSR counts, IMU) as sent."""
         if announce:
-            gyro, acc = self._last_sensors[2], self._last_sensors[3]
+            enc, fsr, imu = self._last_sensors
         else:
-            gyro, acc = hw.read_imu()
-            self._last_sensors = (enc, fsr, gyro, acc)
-        self._send(self._w_tick.encode(k, np.array([self.mode_code])))
+            enc, fsr, imu = self._last_sensors = self.hw.read_feedback()
+        self._send(self._w_tick.encode(k, [self.mode_code]))
         self._send(self._w_enc.encode(k, enc))
         self._send(self._w_fsr.encode(k, fsr))
-        self._send(self._w_imu.encode(k, np.concatenate([gyro, acc])))
-        return enc, fsr, gyro, acc
+        self._send(self._w_imu.encode(k, imu))
+        return enc, fsr, imu
 
     def _dc_state(self) -> int:
         if not self.dc.tripped:
@@ -457,15 +459,15 @@ class PlantNode:
 
     def _publish_status(self, k: int, gt: Any, mode: int | None = None) -> None:
         d, s = self.dc.counters, self.servo.counters
-        self._send(self._w_status.encode(k, np.array([
+        self._send(self._w_status.encode(k, [
             self.mode_code if mode is None else mode, self._dc_state(), self._servo_state(), int(self._fell),
             saturate16(d.missing), saturate16(d.late), saturate16(d.duplicated),
             saturate16(s.missing), saturate16(s.late), saturate16(s.duplicated),
-            saturate16(self.malformed), saturate16(self.codec.unknown), saturate16(self.overruns)])))
+            saturate16(self.malformed), saturate16(self.codec.unknown), saturate16(self.overruns)]))
         if gt is not None:
-            self._send(self._w_truth.encode(k, np.array([
+            self._send(self._w_truth.encode(k, [
                 gt.zmp_xy[0], gt.zmp_xy[1], gt.yaw_moment, gt.base_pos[0], gt.base_pos[1], gt.base_pos[2],
-                gt.base_rpy[0], gt.base_rpy[1], gt.base_rpy[2], int(bool(gt.fell))])))
+                gt.base_rpy[0], gt.base_rpy[1], gt.base_rpy[2], int(bool(gt.fell))]))
 
     # --- update ----------------------------------------------------------------------------------
 
@@ -492,10 +494,11 @@ class PlantNode:
         self._dc_safe_code = self._dc_state()
         self._servo_safe_code = self._servo_state()
 
-    def _record(self, k: int, gt: Any, sensors: tuple[np.ndarray, ...]) -> None:
+    def _record(self, k: int, gt: Any, sensors: tuple[list, list, list]) -> None:
         if self.log is None:
             return
-        enc, fsr, gyro, acc = sensors
+        enc, fsr, imu = sensors
+        gyro, acc = imu[:3], imu[3:]
         self.log.append((   # GroundTruthLog.FIELDS order; every array here is a fresh one per tick
             k, k * self.hw.DT, gt.zmp_xy, gt.yaw_moment, gt.grf, gt.base_pos, gt.base_rpy,
             np.asarray(gt.base_vel).reshape(-1)[:3], bool(gt.fell), gt.fsr_force_true, gt.leg_q,
@@ -559,7 +562,7 @@ class PlantNode:
             try:
                 if k % STATUS_EVERY == STATUS_PHASE:   # only when due: a trace keeps its 10 ms cycle
                     self._publish_status(k, self.hw.ground_truth(), mode=MODE_STOPPING)
-                self._send(self._w_tick.encode(k, np.array([MODE_STOPPING])))
+                self._send(self._w_tick.encode(k, [MODE_STOPPING]))
             except Exception as exc:  # noqa: BLE001 - shutting down; the log matters more
                 log.warning("could not send the stopping frames: %s", exc)
             disable_realtime()
