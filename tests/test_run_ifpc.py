@@ -5,10 +5,10 @@ Shortened to 10 s of sim time: 1.8 s start-up (ramp + settle + FSR calibration),
 IFPC's scenario: the CoM ellipse at full amplitude from 2 s, the hands on their circles from 4 s,
 so 4.2 s of hands moving and 3.2 s judged for the hand error (from 1 s after they start). The
 CoM stop at 12 s and the end at 18 s are not in it (the full run is `hurohil run ifpc-ellipse`).
-Measured on the full 18 s run (lockstep, seed 0, deterministic): GRF RMS error x 0.27 N, z 0.61 N
-(limit 4.41 N), ZMP margin 21.1 mm, hand error max 5.05 mm (RMS 3.3 mm): the 5 mm hand target
-fails there by 0.05 mm (at 9.0-9.5 s, servo trim spread and deadband the PC104 cannot see); in
-this 10 s window it holds (about 4.8 mm).
+Measured on the full 18 s run (lockstep, seed 0, deterministic): GRF RMS error x 0.27 N, z 0.63 N
+(limit 4.41 N), ZMP margin 21.4 mm, hand error max 2.9 mm (RMS 2.05 mm; it was 5.05 / 3.3 mm
+before the servo trims were calibrated, the arm targets led by the chain's own delay and the
+deadband sides modelled: firmware_py/ifpc_controller.py); in this 10 s window max 2.4 mm.
 """
 from __future__ import annotations
 

@@ -136,7 +136,10 @@ def ifpc_metrics(fw: dict[str, np.ndarray] | None, plant: dict[str, np.ndarray] 
     against the convex hull of the 8 FSR pads in the feet frame of the start pose. Hands: the
     true joint angles through the firmware's kinematic model (IfpcController.hands_for, support
     foot where the IFPC's reset put it) against the logged desired hand points, worst over
-    both hands from 1 s after the hands start.
+    both hands from 1 s after the hands start. Checked against the plant's world truth (true
+    pelvis pose and joints, in the feet frame of the run's start): within 0.1 mm of it on the
+    18 s run, the support foot moving < 0.3 mm; it sees every joint's true angle, so servo trims,
+    deadbands, lags and the legs' tracking error all count.
     """
     keys = ("grf_x_rms_err_N", "grf_z_rms_err_N", "grf_z_fsr_rms_err_N", "grf_rms_err_limit_N",
             "zmp_margin_min_mm", "hand_err_after_1s_mm", "hand_err_after_1s_rms_mm", "ifpc_fault",
