@@ -45,7 +45,8 @@ def test_planned_yaw_moment_with_arm_swing_is_at_most_a_fifth_of_without(yaw_run
 def test_arm_swing_lowers_the_yaw_moment_the_plant_measures(yaw_runs):
     """Judged on the 20 ms moving average of the plant's ground yaw moment (tools/run_metrics.
     yaw_metrics says why); the unfiltered peak is reported beside it. The issue's target is 1/4;
-    reached here (lockstep, embedded bus, 4 Table 1 steps): 1922 / 3239 = 0.59."""
+    reached here (lockstep, embedded bus, 4 Table 1 steps): 0.59-0.65 (1922-2119 / 3239-3254,
+    two plant versions of 2026-12-14), down from 0.92."""
     swing, noswing = yaw_runs
     for m in yaw_runs:
         assert m["yaw_moment_peak_kgcm2s2"] >= m["yaw_moment_peak_ma20ms_kgcm2s2"] > 0
