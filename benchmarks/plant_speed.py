@@ -7,9 +7,9 @@ Run from the repo root:  python benchmarks/plant_speed.py [--ticks 5000] [--repe
 
 Method (physics tick): a PlantHardware on flat ground (seed 0) stands under a joint PD whose
 duties are computed OUTSIDE the timed region (that is the firmware's work). One timed tick =
-set_dc_duty + (every 20th tick) latch_servo_pulses + step() + read_encoders + read_fsr_adc +
-read_imu: every motor, servo, FSR, IMU and encoder model plus PyBullet's step. The first 500
-ticks (settling) are not timed. Also printed: the median of PyBullet's stepSimulation alone
+set_dc_duty + (every 20th tick) latch_servo_pulses + step() + read_feedback() (the encoder, FSR
+and IMU payloads, as the plant node reads them): every motor, servo, FSR, IMU and encoder model
+plus PyBullet's step. The first 500 ticks (settling) are not timed. Also printed: the median of PyBullet's stepSimulation alone
 inside those ticks, so the models' share is visible (and of World.read, the per-tick PyBullet
 queries with the pad-force assignment), and the thread CPU time per tick (what the
 tick costs this process, less swayed by other load than wall time). Each figure is the median over --repeats runs; the
@@ -40,7 +40,7 @@ Q0 = np.array([hsrv_description.standing_pose()[n] for n in hsrv_description.loa
 def physics_tick(ticks: int, warmup: int = 500, seed: int = 0) -> dict:
     """Per-tick wall time (us) of the plant with its hardware models, no bus."""
     h = PlantHardware(PlantConfig(seed=seed))
-    prev = h.read_encoders()
+    prev = np.array(h.read_feedback()[0])
     v = np.zeros(12)
     centre = np.full(16, 1500.0)
     dts, cpus, steps = [], [], []
@@ -62,8 +62,9 @@ def physics_tick(ticks: int, warmup: int = 500, seed: int = 0) -> dict:
 
     h.world.step = timed_step
     h.world.read = timed_read
+    enc = h.read_feedback()[0]
     for k in range(warmup + ticks):
-        q = h.read_encoders()
+        q = np.array(enc)              # the PD (the firmware's work) is not timed
         v += 0.2 * ((q - prev) / h.DT - v)
         prev = q
         duty = 10.0 * (Q0 - q) - 0.05 * v
@@ -73,9 +74,7 @@ def physics_tick(ticks: int, warmup: int = 500, seed: int = 0) -> dict:
         if h.tick % 20 == 0:
             h.latch_servo_pulses(centre)
         h.step()
-        h.read_encoders()
-        h.read_fsr_adc()
-        h.read_imu()
+        enc, _fsr, _imu = h.read_feedback()
         t1 = clock()
         c1 = cpu()
         if k >= warmup:

@@ -108,7 +108,11 @@ class PlantHardware:
         pose = hw["standing_pose"]["joints"]
         self.dc = DcMotorBank(p.dc)
         self.encoder = Encoder(p.dc.counts_per_rev)
-        self.servo = ServoBank(p.servo, np.array([pose[n] for n in p.upper_joints]))
+        self.servo = ServoBank(p.servo, np.array([pose[n] for n in p.upper_joints]),
+                               kinematic=[p.upper_joints.index(n) for n in self.world.kinematic])
+        if [p.upper_joints[i] for i in self.servo.kin] != list(self.world.kinematic):
+            raise RuntimeError("servo and world disagree on the order of the kinematic servos")
+        self.world.kinematic_q, self.world.kinematic_qd = self.servo.kin_q[:], self.servo.kin_qd[:]
         self.fsr = FsrBoard(p.fsr, p.rng_fsr)
         self.imu = Imu(p.imu, p.rng_imu, self.DT)
         torso_com = pb.getDynamicsInfo(self.world.robot, self.world.torso, physicsClientId=self.world.cid)[3]
@@ -139,8 +143,9 @@ class PlantHardware:
         """Advance one tick (1 ms)."""
         w = self.world
         self.servo.on_tick(self.tick)
-        q, qd = w.q_list, w.qd_list             # plain floats: 28 joints, numpy overhead dominated
+        q, qd = w.q_sim, w.qd_sim               # plain floats, the simulated joints: numpy overhead dominated
         tau = self.dc.torque_list(qd[:12]) + self.servo.torque_list(q[12:], qd[12:])
+        w.kinematic_q, w.kinematic_qd = self.servo.advance(self.DT)   # the wrists and grippers, no load
         self.scenario.before_step(w, self.tick * self.DT)
         w.apply_torques(tau)
         w.step()

@@ -95,9 +95,67 @@ PARENT_SHARE_JOINTS = ("HipYaw", "HipRoll", "HipPitch")  # also give their armat
 DEFAULT_FRICTION = 0.8   # rubber pads on a board
 ROBOT_GROUP = 4                       # collision filter group of every robot link
 ROBOT_MASK = 0xFFFF & ~ROBOT_GROUP    # ... which pairs with everything but the robot itself
+# servos whose joints PyBullet does not simulate (fixed at the standing pose, lumped into the
+# forearm); their angle comes from the RC servo model alone: see the module docstring
+KINEMATIC_SERVOS = ("LWristRoll", "LGripper", "RWristRoll", "RGripper")
+ARM_ROOTS = ("LShoulderPitch", "RShoulderPitch")   # the links below these: no collision shapes
+ARM_COLLISION = False
 
 
-# ---- URDF: lump fixed links into their moving parents ---------------------------------------
+# ---- URDF: freeze kinematic joints, strip arm collisions ------------------------------------
+def _axis_rotation(axis, angle: float) -> np.ndarray:
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * (k @ k)
+
+
+def freeze_joints(urdf_text: str, angles: dict[str, float]) -> str:
+    """Turn each named revolute joint into a fixed joint at the given angle (rad): the joint
+    origin's rotation becomes R_origin Rot(axis, angle), so the child sits where it would."""
+    root = ET.fromstring(urdf_text)
+    found = set()
+    for j in root.findall("joint"):
+        name = j.get("name")
+        if name not in angles:
+            continue
+        ax = j.find("axis")
+        axis = [float(v) for v in (ax.get("xyz", "1 0 0") if ax is not None else "1 0 0").split()]
+        xyz, rot = _origin(j)
+        _set_origin(j, xyz, rot @ _axis_rotation(axis, float(angles[name])))
+        j.set("type", "fixed")
+        for tag in ("axis", "limit", "dynamics"):
+            for el in j.findall(tag):
+                j.remove(el)
+        found.add(name)
+    if found != set(angles):
+        raise RuntimeError(f"the URDF has no joint(s) {sorted(set(angles) - found)} to freeze")
+    return ET.tostring(root, encoding="unicode")
+
+
+def strip_collisions_below(urdf_text: str, root_joints) -> tuple[str, list[str]]:
+    """Remove every <collision> of the links at and below the child links of root_joints
+    (visuals stay). Returns (URDF text, names of the links stripped)."""
+    root = ET.fromstring(urdf_text)
+    links = {el.get("name"): el for el in root.findall("link")}
+    children: dict[str, list[str]] = {}
+    start = []
+    for j in root.findall("joint"):
+        children.setdefault(j.find("parent").get("link"), []).append(j.find("child").get("link"))
+        if j.get("name") in root_joints:
+            start.append(j.find("child").get("link"))
+    if len(start) != len(tuple(root_joints)):
+        raise RuntimeError(f"the URDF lacks some of the joints {list(root_joints)}")
+    stripped = []
+    while start:
+        name = start.pop()
+        stripped.append(name)
+        for el in links[name].findall("collision"):
+            links[name].remove(el)
+        start.extend(children.get(name, []))
+    return ET.tostring(root, encoding="unicode"), stripped
+
+
 def _rpy_matrix(rpy) -> np.ndarray:
     r, p, y = rpy
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
@@ -222,7 +280,11 @@ class World:
     def __init__(self, hw: dict, *, dt: float = 0.001, gui: bool = False,
                  armature: dict[str, float] | None = None, mass_scale: float = 1.0,
                  link_mass_scale: dict[str, float] | None = None, friction: float | None = None,
-                 floor: bool = True) -> None:
+                 floor: bool = True, kinematic: tuple[str, ...] | None = None,
+                 arm_collision: bool | None = None) -> None:
+        """kinematic: joints frozen at their standing-pose angle, their angle supplied from
+        outside (kinematic_q; default KINEMATIC_SERVOS); arm_collision: keep the arm links'
+        collision shapes (default ARM_COLLISION)."""
         self.hw = hw
         self.dt = dt
         if gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
@@ -248,8 +310,14 @@ class World:
             self.floor = -1
         pose = hw["standing_pose"]
         base = list(pose["base_xyz_m"])
-        text, self.frames, self.masses = merge_fixed_links(
-            hsrv_description.urdf_path().read_text(), mass_scale, link_mass_scale)
+        self.kinematic = tuple(KINEMATIC_SERVOS if kinematic is None else kinematic)
+        text = hsrv_description.urdf_path().read_text()
+        if self.kinematic:
+            text = freeze_joints(text, {n: pose["joints"][n] for n in self.kinematic})
+        self.no_collision_links: list[str] = []
+        if not (ARM_COLLISION if arm_collision is None else arm_collision):
+            text, self.no_collision_links = strip_collisions_below(text, ARM_ROOTS)
+        text, self.frames, self.masses = merge_fixed_links(text, mass_scale, link_mass_scale)
         fd, path = tempfile.mkstemp(suffix=".urdf", prefix="hsrv_merged_")
         try:
             with os.fdopen(fd, "w") as f:
@@ -289,9 +357,20 @@ class World:
         self.leg_names = list(self.hw["leg_joints"])
         self.upper_names = list(self.hw["upper_joints"])
         self.pad_names = list(self.hw["fsr_pads"])
+        kin = set(self.kinematic)
+        if not kin <= set(self.upper_names):
+            raise RuntimeError(f"kinematic joints must be upper-body servos, got {sorted(kin - set(self.upper_names))}")
+        self.sim_upper_names = [n for n in self.upper_names if n not in kin]
+        # where the kinematic joints' angles go in the 28-joint lists (ascending: insert in order)
+        self._kin_pos = [12 + self.upper_names.index(n) for n in self.kinematic]
+        order = sorted(range(len(self.kinematic)), key=lambda i: self._kin_pos[i])
+        self.kinematic = tuple(self.kinematic[i] for i in order)
+        self._kin_pos = [self._kin_pos[i] for i in order]
+        self.kinematic_q = [float(self.hw["standing_pose"]["joints"][n]) for n in self.kinematic]
+        self.kinematic_qd = [0.0] * len(self.kinematic)
         try:
             self.leg_idx = [by_name[n] for n in self.leg_names]
-            self.upper_idx = [by_name[n] for n in self.upper_names]
+            self.upper_idx = [by_name[n] for n in self.sim_upper_names]
             pad_frames = [self.frames[f"fsr_{n}_pad"] for n in self.pad_names]
             soles = (self.frames["l_foot"], self.frames["r_foot"])
         except KeyError as e:
@@ -356,6 +435,8 @@ class World:
         c = self.cid
         arm_by_link: dict[int, np.ndarray] = {}
         for jname, j_arm in armature.items():
+            if jname in self.kinematic:
+                continue                       # frozen: no joint, no rotor moving against it
             j = self.joint_index[jname]
             a = np.abs(np.array(self.axis[j])) * float(j_arm)
             arm_by_link[j] = arm_by_link.get(j, 0.0) + a
@@ -374,13 +455,16 @@ class World:
         self.ground_ids.append(body)
 
     def reset_pose(self, joints: dict[str, float], base_xyz) -> None:
-        """Teleport the robot to a joint configuration and base position, at rest."""
+        """Teleport the robot to a joint configuration and base position, at rest. Kinematic
+        joints keep their frozen geometry (their reported angle is kinematic_q's)."""
         c = self.cid
         # PyBullet places the base by its inertial (COM) frame, not the URDF link frame
         com = np.asarray(base_xyz, dtype=float) + self.base_com_local
         pb.resetBasePositionAndOrientation(self.robot, com.tolist(), [0, 0, 0, 1], physicsClientId=c)
         pb.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         for n, q in joints.items():
+            if n in self.kinematic:
+                continue
             pb.resetJointState(self.robot, self.joint_index[n], q, 0.0, physicsClientId=c)
         self.read()                            # the sampled state follows the teleport
 
@@ -397,8 +481,14 @@ class World:
         """
         c, robot = self.cid, self.robot
         st = pb.getJointStates(robot, self.act_idx, physicsClientId=c)
-        self.q_list = [s[0] for s in st]
-        self.qd_list = [s[1] for s in st]
+        self.q_sim = q = [s[0] for s in st]          # the simulated joints (act_idx order)
+        self.qd_sim = qd = [s[1] for s in st]
+        if self._kin_pos:                             # all 28 (DBC order), kinematic ones spliced in
+            q, qd = q[:], qd[:]
+            for i, v, w in zip(self._kin_pos, self.kinematic_q, self.kinematic_qd):
+                q.insert(i, v)
+                qd.insert(i, w)
+        self.q_list, self.qd_list = q, qd
         self._q = self._qd = self._pad_f = None
         ls = pb.getLinkStates(robot, self._read_links, computeLinkVelocity=1, physicsClientId=c)
         self.torso_state = ls[0]
@@ -464,7 +554,8 @@ class World:
         return out
 
     def apply_torques(self, tau) -> None:
-        """Joint torques (N m, array or list) for the 28 actuated joints, for the next step only."""
+        """Joint torques (N m, array or list) for the simulated joints (act_idx: 12 legs, then the
+        upper-body servos that are not kinematic), for the next step only."""
         pb.setJointMotorControlArray(self.robot, self.act_idx, pb.TORQUE_CONTROL,
                                      forces=tau.tolist() if isinstance(tau, np.ndarray) else tau,
                                      physicsClientId=self.cid)
