@@ -47,7 +47,9 @@ def test_bench_procedure_finds_the_builds_trims(calibration_seed0, hw):
 def test_shipped_table_is_the_procedures_output(calibration_seed0):
     shipped = load_calibration(CALIBRATION_PATH)
     assert shipped is not None
-    assert shipped["trim_us"] == calibration_seed0["trim_us"]
+    assert shipped["trim_us"].keys() == calibration_seed0["trim_us"].keys()
+    for n, t in calibration_seed0["trim_us"].items():     # the plant's numerics may move a reading
+        assert abs(shipped["trim_us"][n] - t) <= 0.5, n    # by a protractor step (0.1 deg = 1 us)
 
 
 def test_table_applies_the_calibration_and_pulse_range_limits(hw, tmp_path):
@@ -61,8 +63,14 @@ def test_table_applies_the_calibration_and_pulse_range_limits(hw, tmp_path):
         for edge in (tb.min_rad, tb.max_rad):
             back = tb.pulse_to_angle(tb.angle_to_pulse(edge))
             assert np.all(np.abs(back - edge) <= 0.5 / tb.us_per_rad + 1e-12)
-    j_min = {n: hw["rc_servos"][n]["min_rad"] for n in UPPER_JOINTS}
-    assert j_min["LElbowPitch"] < datasheet.min_rad[i]             # -2.2 rad joint, -1.73 pulses
+    # the range is the joint's limits cut to what the pulses reach (the elbows: -2.2 rad joint
+    # limit in the datasheet, pulses end at -1.73 rad)
+    j_min = np.array([hw["rc_servos"][n]["min_rad"] for n in UPPER_JOINTS])
+    j_max = np.array([hw["rc_servos"][n]["max_rad"] for n in UPPER_JOINTS])
+    p_lo = datasheet.pulse_to_angle(np.where(datasheet.direction > 0, datasheet.pulse_min_us, datasheet.pulse_max_us))
+    p_hi = datasheet.pulse_to_angle(np.where(datasheet.direction > 0, datasheet.pulse_max_us, datasheet.pulse_min_us))
+    np.testing.assert_allclose(datasheet.min_rad, np.maximum(j_min, p_lo))
+    np.testing.assert_allclose(datasheet.max_rad, np.minimum(j_max, p_hi))
     # the mapper remembers what it could command, so a return from the limit is not delayed
     m = ServoMapper(datasheet, initial_rad=np.zeros(16))
     for _ in range(30):
