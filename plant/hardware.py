@@ -33,6 +33,9 @@ steps 1 ms; then every sensor is sampled once (noise drawn every tick, whether r
 the same seed gives the same readings tick for tick). The per-tick path runs on plain floats and
 asks PyBullet four things (torques, step, joint states, link states + contacts: World.read);
 the encoder reading, a pure function of the joint angles, is made when read.
+The wrist rolls and grippers are kinematic (plant/world.py KINEMATIC_SERVOS): ServoBank.advance
+moves them with no load each tick and the World reports those angles in its 28-joint lists;
+torques go only to the 24 simulated joints (World.q_sim / qd_sim, act_idx order).
 """
 from __future__ import annotations
 

@@ -67,9 +67,39 @@ Choices (DESIGN section 5):
   joints 17, getLinkStates torso + feet 9, getContactPoints 10, setJointMotorControlArray 7);
   the models in plain floats 65 us (duty 6, motor + servo torques 14, pad forces 14, FSR chain
   12, IMU 8, the read_* arrays 10). Total ~255 us (was ~410 us).
-  Not done, each a physics change for the lead to decide: no collision shapes on the arms
-  (they only touch the ground after a fall): step -9 us; wrist rolls and grippers (4 of the 16
-  servos, 30 g links) simulated outside PyBullet: 28 -> 24 links, step -26 us.
+- Kinematic wrists and grippers (issue 3, a physics change taken for speed). LWristRoll,
+  LGripper, RWristRoll, RGripper (KINEMATIC_SERVOS: the four lightest servos, 30 g links at the
+  arm tips) are fixed joints in PyBullet, frozen at their standing-pose angle (freeze_joints)
+  and lumped into the forearm by the exact merge above; the RC servo model still runs for them
+  (one pulse latched per 20 ms slot, pulse -> target, deadband, speed limit: ServoBank.advance)
+  and gives their angle with no load, which is what q_list / ground truth upper_q report for
+  those four (kinematic_q, set by PlantHardware every tick). 28 -> 24 links and joints.
+  What is lost (computed with Pinocchio, measured with both variants side by side):
+  the COM shift their motion could cause, all four anywhere in their ranges: <= 0.21 mm of the
+  robot's COM (0.12 mm with both sides mirrored), so <= 0.21 mm of static ZMP; their load on
+  the servo (gravity sag of the gripper, ~0.003 rad at 2.3 N m/rad) and the servo's own
+  acceleration lag and overshoot (the dynamic wrist roll overshot a full-range step by
+  ~0.04 rad into its limit and lagged up to ~0.1 rad while moving); the reaction torque of
+  their motion on the body. In the old dynamic model that reaction was large only because of
+  the armature approximation: a full-range wrist-roll step (3 rad, both arms, every 0.5 s)
+  gave ground yaw moments up to 0.33 N m and true-ZMP excursions of 7.3 mm (1.7 mm kinematic;
+  8.9 mm max difference), as the 5e-4 kg m^2 reflected rotor inertia was carried by the 30 g
+  link at the joint rate. A real rotor's angular momentum is J_rotor N omega, N times smaller
+  than the N^2 J_rotor omega the model gave it, so the real reaction is about the links' own
+  inertia: 1-2e-5 kg m^2 about their axes x 400 rad/s^2 (the servo's stall acceleration) <= 0.007
+  N m per servo,
+  against m g x 5 cm = 2.2 N m of ankle support. None of the controllers moves these four
+  servos: in the ifpc-ellipse and tilt-board runs they hold their centre pulses (old
+  dynamic joints wandered by up to 0.015 rad under the arm motion, now within the deadband).
+  The hand point of the IFPC (the gripper joint origin, on the wrist-roll axis) does not depend
+  on either angle, and tools/run_metrics.py's hand error reads upper_q, i.e. the servo model's
+  angles for these four. Limp servos stop where they are (a real limp gripper would drop).
+- Arm links without collision shapes (ARM_COLLISION False; strip_collisions_below the shoulder
+  pitch joints: upper arms and forearms, the only arm links with shapes). The arms touch the
+  floor only after a fall, and fall detection does not need them (any other link touching, the
+  pelvis below 10 cm or tilted past 1 rad: test_coasting_motors_let_the_robot_fall).
+- The two levers side by side (benchmarks/plant_speed.py physics_tick, 3 x 3000 standing ticks,
+  thread CPU medians, machine shared, load ~4.5, interleaved runs): see the figures below.
 - Measured and NOT used (no gain here): enableConeFriction=0 (181 us), numSolverIterations 10
   or 200 (175 / 172 us: the solver stops on its residual, the setup is the cost),
   deterministicOverlappingPairs=0 (184 us), a box floor instead of the plane (183 us).

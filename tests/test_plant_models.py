@@ -234,3 +234,29 @@ def test_imu_at_rest_reads_plus_g():
     imu.sample(rot, np.zeros(3), np.zeros(3))
     _, a = imu.read()
     assert abs(a[1] - G) < 0.2 and abs(a[2]) < 0.2
+
+
+def test_kinematic_servos_move_at_no_load_speed_and_stop_in_the_deadband(nominal):
+    """ServoBank(kinematic=...): those servos get no torque row; advance() moves them at the
+    no-load speed of the torque-speed line and stops them in the deadband; limp freezes them."""
+    p = nominal.servo
+    kin = (8, 9, 14, 15)
+    s = ServoBank(p, np.zeros(16), kinematic=kin)
+    assert len(s.torque_list([0.0] * 12, [0.0] * 12)) == 12
+    target = np.clip(np.full(16, 1.0), p.q_min, p.q_max)
+    s.latch(_pulse_for(p, target), tick=0)
+    qs = np.array([s.advance(0.001)[0] for _ in range(600)])
+    k = list(kin)
+    rate = np.abs(np.diff(np.vstack([np.zeros(4), qs]), axis=0)) / 0.001
+    assert np.all(rate <= p.speed[k] * (1 + 1e-12))
+    far = target[k] > 0.35
+    assert np.all(rate.max(axis=0)[far] > 0.99 * p.speed[k][far])
+    db = p.deadband_us[k] / p.us_per_rad[k]
+    assert np.all(np.abs(qs[-1] - target[k]) <= db + 1e-12) and np.all(np.abs(qs[-1] - target[k]) > 0.5 * db)
+    assert np.allclose(s.advance(0.001)[1], 0.0)                     # settled: at rest
+    s.latch(_pulse_for(p, np.zeros(16)), tick=1000)
+    s.set_safe("limp")
+    before = s.kin_q[:]
+    assert s.advance(0.001)[0] == before                             # limp: nothing moves them
+    with pytest.raises(ValueError, match="kinematic"):
+        ServoBank(p, np.zeros(16), kinematic=(3, 3))

@@ -327,3 +327,55 @@ def test_ground_yaw_moment_balances_a_twist():
     run(h, 400, every=20, on_sample=lambda hh: yaw.append(hh.ground_truth().yaw_moment))
     h.close()
     assert abs(np.mean(yaw[5:]) + 0.3) < 0.03
+
+
+# ---- kinematic wrists and grippers, arms without collision shapes (speed) ----------------------
+def test_kinematic_servos_are_not_pybullet_joints_but_report_the_servo_model_angle():
+    """The 4 wrist/gripper servos are frozen in PyBullet (mass lumped into the forearm) and their
+    angle, in ground truth, is the no-load RC servo model's: rated speed, settles in the deadband."""
+    from plant.world import KINEMATIC_SERVOS
+    h = PlantHardware(PlantConfig(seed=3))
+    try:
+        w = h.world
+        names = {pb.getJointInfo(w.robot, j, physicsClientId=w.cid)[1].decode()
+                 for j in range(pb.getNumJoints(w.robot, physicsClientId=w.cid))}
+        assert set(KINEMATIC_SERVOS) and not names & set(KINEMATIC_SERVOS)
+        assert set(HW["upper_joints"]) - set(KINEMATIC_SERVOS) <= names and len(w.act_idx) == 28 - len(KINEMATIC_SERVOS)
+        mass = sum(pb.getDynamicsInfo(w.robot, i, physicsClientId=w.cid)[0] for i in range(-1, pb.getNumJoints(w.robot, physicsClientId=w.cid)))
+        assert abs(mass - HW["robot"]["total_mass_kg"]) < 1e-9
+        p = h.params.servo
+        up = HW["upper_joints"]
+        idx = [up.index(n) for n in KINEMATIC_SERVOS]
+        target = np.zeros(16)
+        target[idx] = np.clip(0.6, p.q_min[idx], p.q_max[idx]) * np.where(p.q_max[idx] > 0.3, 1, -1)
+        pulses = p.centre_us + p.trim_us + p.direction * p.us_per_rad * target
+        pd, qs = Pd(), []
+        for _ in range(400):
+            h.set_dc_duty(pd.duty(h.read_encoders(), h.DT))
+            if h.tick % 20 == 0:
+                h.latch_servo_pulses(pulses)
+            h.step()
+            qs.append(h.ground_truth().upper_q[idx])
+        qs = np.array(qs)
+        rate = np.abs(np.diff(qs, axis=0)) / h.DT
+        assert np.all(rate <= p.speed[idx] * (1 + 1e-9)) and np.all(rate.max(axis=0) > 0.9 * p.speed[idx])
+        db = p.deadband_us[idx] / p.us_per_rad[idx]
+        assert np.all(np.abs(qs[-1] - target[idx]) <= db + 1e-9)
+        np.testing.assert_allclose(qs[-1], h.servo.kin_q)
+        assert not h.ground_truth().fell
+    finally:
+        h.close()
+
+
+def test_arm_links_have_no_collision_shapes_the_rest_do():
+    h = PlantHardware(PlantConfig())
+    try:
+        w = h.world
+        arms = {w.link_index[n] for n in w.no_collision_links}
+        assert {w.link_index[n] for n in ("l_lower_arm", "r_lower_arm", "l_upper_arm", "r_upper_arm")} <= arms
+        shaped = {li for li in range(-1, pb.getNumJoints(w.robot, physicsClientId=w.cid))
+                  if pb.getCollisionShapeData(w.robot, li, physicsClientId=w.cid)}
+        assert not shaped & arms
+        assert {w.torso, w.link_index["head"], w.link_index["pelvis"], *w.feet} <= shaped
+    finally:
+        h.close()
