@@ -59,14 +59,17 @@ Choices (DESIGN section 5):
   old -> new, the same PD): base pose after 5 s identical to 1 um; FSR-ADC ZMP vs true ZMP RMS
   0.64 -> 0.62 mm, 0.88 -> 0.87 mm, 0.89 -> 0.90 mm; true pad-force sum vs m g, max deviation
   standing 1.21 -> 0.96 % (the pad weight); true ZMP at the end of the tilt -14.56 -> -14.59 mm.
-- Where a physics tick goes now (thread CPU, medians, standing, machine shared, load ~4):
-  stepSimulation 147 us (perf --call-graph dwarf, shares of the step: contact-row setup 46 %
-  (friction rows 30, normal rows 16; calcAccelerationDeltasMultiDof alone 33), collision
-  detection 18 % (AABB updates 11), articulated-body forward dynamics 15 %, solver iterations
-  9 %, sorting the 56 idle motor/limit constraints by island 4 %); PyBullet queries 42 us (getJointStates 28
-  joints 17, getLinkStates torso + feet 9, getContactPoints 10, setJointMotorControlArray 7);
-  the models in plain floats 65 us (duty 6, motor + servo torques 14, pad forces 14, FSR chain
-  12, IMU 8, the read_* arrays 10). Total ~255 us (was ~410 us).
+- Where a physics tick went before the two levers below (thread CPU, medians, standing, machine
+  shared, load ~4): stepSimulation 147 us (perf --call-graph dwarf, shares of the step:
+  contact-row setup 46 % (friction rows 30, normal rows 16; calcAccelerationDeltasMultiDof
+  alone 33), collision detection 18 % (AABB updates 11), articulated-body forward dynamics 15 %,
+  solver iterations 9 %, sorting the 56 idle motor/limit constraints by island 4 %); PyBullet
+  queries 42 us (getJointStates 28 joints 17, getLinkStates torso + feet 9, getContactPoints
+  10, setJointMotorControlArray 7); the models in plain floats 65 us (duty 6, motor + servo
+  torques 14, pad forces 14, FSR chain 12, IMU 8, the read_* arrays 10). Total ~255 us.
+  After them (each call timed alone, 24 joints, load ~4): getJointStates 15, getLinkStates 9.5,
+  getContactPoints 10, setJointMotorControlArray 5.7, pad forces 13, FSR chain 10, motor torques
+  4.7, servo torques (12) 5.5, kinematic servos 2.5, duty 4.4, read_feedback 0.6 us.
 - Kinematic wrists and grippers (issue 3, a physics change taken for speed). LWristRoll,
   LGripper, RWristRoll, RGripper (KINEMATIC_SERVOS: the four lightest servos, 30 g links at the
   arm tips) are fixed joints in PyBullet, frozen at their standing-pose angle (freeze_joints)
@@ -86,10 +89,9 @@ Choices (DESIGN section 5):
   8.9 mm max difference), as the 5e-4 kg m^2 reflected rotor inertia was carried by the 30 g
   link at the joint rate. A real rotor's angular momentum is J_rotor N omega, N times smaller
   than the N^2 J_rotor omega the model gave it, so the real reaction is about the links' own
-  inertia: 1-2e-5 kg m^2 about their axes x 400 rad/s^2 (the servo's stall acceleration) <= 0.007
-  N m per servo,
-  against m g x 5 cm = 2.2 N m of ankle support. None of the controllers moves these four
-  servos: in the ifpc-ellipse and tilt-board runs they hold their centre pulses (old
+  inertia: 1-2e-5 kg m^2 about their axes x 400 rad/s^2 (the servo's stall acceleration),
+  <= 0.007 N m per servo, against m g x 5 cm = 2.2 N m of ankle support. None of the
+  controllers moves these four servos: in the ifpc-ellipse and tilt-board runs they hold their centre pulses (old
   dynamic joints wandered by up to 0.015 rad under the arm motion, now within the deadband).
   The hand point of the IFPC (the gripper joint origin, on the wrist-roll axis) does not depend
   on either angle, and tools/run_metrics.py's hand error reads upper_q, i.e. the servo model's
@@ -98,8 +100,28 @@ Choices (DESIGN section 5):
   pitch joints: upper arms and forearms, the only arm links with shapes). The arms touch the
   floor only after a fall, and fall detection does not need them (any other link touching, the
   pelvis below 10 cm or tilted past 1 rad: test_coasting_motors_let_the_robot_fall).
-- The two levers side by side (benchmarks/plant_speed.py physics_tick, 3 x 3000 standing ticks,
-  thread CPU medians, machine shared, load ~4.5, interleaved runs): see the figures below.
+- The two levers side by side (benchmarks/plant_speed.py physics_tick, 3 x 5000 standing ticks
+  per variant, runs interleaved, thread CPU medians, machine shared, load ~4): tick / step us
+    before (git HEAD, read_encoders + read_fsr_adc + read_imu)   294 / 166
+    this code, both levers off (read_feedback)                   283 / 164
+    kinematic wrists and grippers only                           263 / 145   (-20 / -19)
+    arm collision shapes off only                                277 / 160   (-6 / -4)
+    both (the default)                                           263 / 143   (-20 / -20)
+  so the arms' shapes add only ~2 us once the wrists are frozen; -31 us (-11 %) against HEAD.
+  Still above the 200 us target on this loaded machine: what is left is listed at the end.
+- What they cost in fidelity (seed 0, the tests' PD, 6 s; both levers off -> on): FSR-ADC ZMP
+  vs true ZMP RMS standing 0.62 -> 0.61 mm, tilt-board 5 deg 0.80 -> 0.80 mm, push 6 N 0.77 ->
+  0.76 mm; true pad-force sum vs m g, max deviation standing 0.96 -> 1.08 %; true ZMP at the
+  end of the tilt -14.50 -> -14.42 mm; base position after 6 s within 8 um. Over the bus with
+  the firmware (tests/test_run_*.py runs): tilt-board FSR-vs-true ZMP RMS 0.665 -> 0.661 mm,
+  compensated ZMP error RMS x/y 0.72/0.63 -> 0.52/0.66 mm; ifpc-ellipse (10 s) hand error max
+  2.38 -> 2.35 mm (RMS 2.11 -> 2.11), GRF z RMS error 0.618 -> 0.611 N, ZMP margin 21.37 ->
+  21.37 mm. Falls are flagged at the same tick: a coast-and-limp collapse at 580 ms (before by
+  the forearms touching, now by the 1 rad tilt), 60 N side and back pushes at 730 / 710 ms.
+- Left for the 200 us target (each a physics change or out of this file): the contact rows of
+  the 8 pad spheres (3 rows each) are most of the step; the 24 joint-limit constraints and
+  zero-force motors are sorted every step (~4 %); the Python per tick is ~120 us of which
+  PyBullet's own query/command calls are ~40.
 - Measured and NOT used (no gain here): enableConeFriction=0 (181 us), numSolverIterations 10
   or 200 (175 / 172 us: the solver stops on its residual, the setup is the cost),
   deterministicOverlappingPairs=0 (184 us), a box floor instead of the plane (183 us).
