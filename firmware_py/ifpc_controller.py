@@ -48,6 +48,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -61,7 +62,7 @@ from firmware_py.leg_ik import legs_ik
 from firmware_py.joint_pid import JointPid, MotorParams, PidGains
 from firmware_py.model import RobotModel, nominal_model
 from firmware_py.pc104 import UPPER_PERIOD_TICKS     # the node sends UpperBodyTarget on these ticks
-from firmware_py.servo_map import ServoMapper, ServoTable
+from firmware_py.servo_map import CALIBRATION_PATH, ServoMapper, ServoTable
 
 # The arms' start pose (rad; ifpc.IFPC_ARM_POSE is shoulder 0.3, elbow -1.5). The hand circles
 # are fixed in the world while the shoulders ride the CoM ellipse, so the elbows swing by more
@@ -94,6 +95,8 @@ class IfpcOptions:
     """Start-up and servo-loop settings of the PC104 wrapper (s, N m s/rad)."""
     ramp_s: float = 1.0
     settle_s: float = 0.8            # servos arrive in ~0.25 s; the rest lets the sway die out
+    # the Atmega's trim table the mirror must use (servo_map.calibration_from_arg; None: datasheet)
+    servo_calibration: Path | None = CALIBRATION_PATH
     calib_s: float = 0.2             # FSR gain calibration: the last calib_s of the settle phase
     pid_kd: float = 1.0              # as the HuroSot controller: damps the ankle sway
     velocity_feedforward: bool = True   # kd * dq_ref: the D term then acts on the velocity error
@@ -149,7 +152,8 @@ class IfpcPc104Controller:
             self.leg_q0 = self._legs_for_com_x(self.opt.com_x_m)
         self.upper_power_on = self.robot.standing_upper_q.copy()
         # the Atmega's mapper, mirrored (tools/cmd_firmware.py builds the Atmega's the same way)
-        self.mapper = ServoMapper(ServoTable.from_hardware(hw), initial_rad=self.upper_power_on)
+        self.mapper = ServoMapper(ServoTable.from_hardware(hw, self.opt.servo_calibration),
+                                  initial_rad=self.upper_power_on)
         self.commanded = self.upper_power_on.copy()
         # the servos' stiffness and deadband (datasheet): a servo holding a load torque tau
         # settles tau / k + deadband short of its target, on the load's side

@@ -80,6 +80,26 @@ class ServoTable:
         return (np.asarray(pulse_us, float) - self.centre_us - self.trim_us) / (self.direction * self.us_per_rad)
 
 
+DATASHEET = "datasheet"    # --servo-calibration value: the datasheet's trims, no table
+
+
+def calibration_from_arg(value: str | None) -> Path | None:
+    """A --servo-calibration value as ServoTable.from_hardware takes it: None (the flag not
+    given) is the shipped table, "datasheet" the datasheet's trims, anything else a table file,
+    which must exist (ValueError saying so)."""
+    if value is None:
+        return CALIBRATION_PATH
+    if value == DATASHEET:
+        return None
+    path = Path(value)
+    if not path.is_file():
+        raise ValueError(f"servo calibration table {value} not found; make one with "
+                         f"`python -m tools.calibrate_servos --seed N --out {value}` or pass "
+                         f"--servo-calibration {DATASHEET}")
+    load_calibration(path)   # malformed: its ValueError now, not in a node
+    return path
+
+
 def load_calibration(path: Path) -> dict[str, Any] | None:
     """The calibration table at path (None if there is none); a malformed one is a ValueError."""
     try:

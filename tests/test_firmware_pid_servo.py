@@ -104,3 +104,20 @@ def test_servo_rate_limit(hw):
     np.testing.assert_allclose(a, np.clip(0.5, tb.min_rad, tb.max_rad))
     with pytest.raises(ValueError):
         sm.update(np.zeros(3))
+
+
+def test_servo_calibration_argument_names_the_shipped_table_the_datasheet_or_a_file(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    from firmware_py.servo_map import CALIBRATION_PATH, calibration_from_arg
+    assert calibration_from_arg(None) == CALIBRATION_PATH and calibration_from_arg("datasheet") is None
+    with pytest.raises(ValueError, match="not found"):
+        calibration_from_arg(str(tmp_path / "missing.json"))
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"robot": "x"}')
+    with pytest.raises(ValueError, match="trim_us"):
+        calibration_from_arg(str(bad))
+    run = subprocess.run([sys.executable, "-m", "tools.cli", "run", "stand", "--servo-calibration", str(bad),
+                          "--out", str(tmp_path / "run")], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and run.stderr.count("\n") == 1 and "trim_us" in run.stderr

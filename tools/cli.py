@@ -72,4 +72,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m tools.cli` (how `hurohil run` starts its nodes) runs this file as __main__: run the
+    # tools.cli module's main instead, so that the UserError the commands raise (imported from
+    # tools.cli) is the class caught here, not a twin of __main__'s
+    from tools.cli import main as _main
+    sys.exit(_main())

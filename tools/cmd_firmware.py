@@ -36,6 +36,10 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
                    help="disable the online upper-body ZMP compensation")
     g.add_argument("--no-arm-swing", dest="arm_swing", action="store_false",
                    help="disable the yaw-moment-cancelling arm swing")
+    g.add_argument("--servo-calibration", metavar="FILE|datasheet", default=None,
+                   help="the Atmega's servo trim table (default: firmware_py/servo_calibration.json, "
+                        "measured on the seed-0 plant build; `datasheet`: the datasheet's trims; "
+                        "make one for another build with `python -m tools.calibrate_servos --seed N`)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -63,6 +67,8 @@ def controller_argv(args: argparse.Namespace) -> list[str]:
         argv.append("--no-compensation")
     if not args.arm_swing:
         argv.append("--no-arm-swing")
+    if args.servo_calibration is not None:
+        argv += ["--servo-calibration", args.servo_calibration]
     return argv
 
 
@@ -80,10 +86,20 @@ def bus_argv(args: argparse.Namespace) -> list[str]:
     return argv
 
 
+def servo_calibration(args: argparse.Namespace) -> Path | None:
+    """The trim table --servo-calibration names (UserError when it cannot be used)."""
+    from firmware_py.servo_map import calibration_from_arg
+    from tools.cli import UserError
+    try:
+        return calibration_from_arg(args.servo_calibration)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
 def build_controller(args: argparse.Namespace) -> Any:
     if args.controller == "ifpc":
-        from firmware_py.ifpc_controller import IfpcPc104Controller
-        return IfpcPc104Controller()
+        from firmware_py.ifpc_controller import IfpcOptions, IfpcPc104Controller
+        return IfpcPc104Controller(IfpcOptions(servo_calibration=servo_calibration(args)))
     from firmware_py.hurosot import HuroSotController, HuroSotOptions
     return HuroSotController(HuroSotOptions(motion=args.motion, steps=args.steps, zmp_x_m=args.zmp_x_mm / 1000.0,
                                             compensation=args.compensation, arm_swing=args.arm_swing,
@@ -97,6 +113,7 @@ def _paths(args: argparse.Namespace, node: str) -> tuple[str | None, str | None]
 
 
 def main(args: argparse.Namespace) -> int:
+    servo_calibration(args)        # a bad table fails here, in one line, before any bus opens
     if args.node == "all":
         base = [sys.executable, "-m", "tools.cli", "firmware", "--mode", args.mode]
         extra = controller_argv(args) + bus_argv(args)
@@ -128,7 +145,8 @@ def main(args: argparse.Namespace) -> int:
             from firmware_py.model import nominal_model
             from firmware_py.servo_map import ServoMapper, ServoTable
             model = nominal_model()
-            mapper = ServoMapper(ServoTable.from_hardware(model.hardware), initial_rad=model.standing_upper_q)
+            mapper = ServoMapper(ServoTable.from_hardware(model.hardware, servo_calibration(args)),
+                                 initial_rad=model.standing_upper_q)
             node = AtmegaNode(bus, mapper, mode=args.mode, log_path=logp, summary_path=sump)
         summary = node.run()
     finally:

@@ -36,7 +36,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--no-arm-swing", dest="arm_swing", action="store_false",
                    help="baseline: no yaw-moment-cancelling arm swing")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="sim seconds (default: the scenario's)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="plant build (part spread, sensor noise); the shipped servo trim table is "
+                        "seed 0's, so another seed runs on the datasheet trims unless "
+                        "--servo-calibration names its table")
+    p.add_argument("--servo-calibration", metavar="FILE|datasheet", default=None,
+                   help="the Atmega's servo trim table (see `hurohil firmware --help`)")
     p.add_argument("--mass-scale", type=float, default=None, help="plant perturbation: link mass factor")
     p.add_argument("--friction", type=float, default=None, help="plant perturbation: ground friction")
     p.add_argument("--fsr-gain", type=float, default=None, help="plant perturbation: FSR gain factor")
@@ -66,10 +71,20 @@ def main(args: argparse.Namespace) -> int:
                         ("--fsr-gain", args.fsr_gain)):
         if value is not None:
             plant_argv += [flag, str(value)]
+    calibration = args.servo_calibration
+    if calibration is None and args.seed != 0:
+        calibration = "datasheet"
+        print(f"note: the shipped servo trim table is the seed-0 build's; seed {args.seed} runs on the "
+              "datasheet trims (calibrate it with `python -m tools.calibrate_servos --seed "
+              f"{args.seed} --out FILE` and pass --servo-calibration FILE)", file=sys.stderr)
+    if calibration is not None:
+        from tools.cmd_firmware import servo_calibration
+        servo_calibration(argparse.Namespace(servo_calibration=calibration))   # one line if unusable
     opt = RunOptions(scenario=sc, out=out, mode=args.mode, compensation=args.compensation,
                      arm_swing=args.arm_swing, controller=args.controller, duration_s=args.duration,
                      seed=args.seed, bus=spec_from_args(args), bus_argv=bus_argv(args),
-                     plant_argv=plant_argv, trace_format=args.trace_format, progress=args.progress)
+                     plant_argv=plant_argv, trace_format=args.trace_format, progress=args.progress,
+                     servo_calibration=calibration)
     job = Job(opt)
     print(f"hurohil run {sc.name}: {opt.mode} on {job.spec.describe()} -> {out}", file=sys.stderr)
     try:

@@ -44,6 +44,7 @@ class RunOptions:
     trace_format: str = "blf"
     progress: bool = True
     startup_timeout_s: float = 60.0
+    servo_calibration: str | None = None   # --servo-calibration for both firmware nodes
 
 
 @dataclass
@@ -94,6 +95,8 @@ class Job:
             cmd.append("--no-compensation")
         if not self.opt.arm_swing:
             cmd.append("--no-arm-swing")
+        if self.opt.servo_calibration is not None:
+            cmd += ["--servo-calibration", self.opt.servo_calibration]
         return cmd + self.bus_argv
 
     def _plant_cmd(self) -> list[str]:
