@@ -17,8 +17,14 @@ Choices (DESIGN section 5):
   body behind a compliant waist servo, the light pelvis (~3e-4 kg m^2) between the six hip joints
   is a mode the child-side inertia does not touch, and it diverged (period-2 oscillation of the
   hip pitches against the waist) with ~0.6-1 N m s/rad of damping per hip pitch (measured). The
-  rotor's inertia acts on the RELATIVE motion of parent and child, so for the six hip joints
-  (PARENT_SHARE_JOINTS) the parent link gets the same inertia too. Then the DC motor model with a
+  rotor's inertia acts on the RELATIVE motion of parent and child, so for the hip pitch and roll
+  joints (PARENT_SHARE_JOINTS) the parent link gets the same inertia too. Not for the hip yaws:
+  their share was 2 x 4e-3 kg m^2 of pelvis yaw inertia on a pelvis of 0.56e-3, a fictitious
+  whole-body yaw inertia (a real rotor's own momentum is N times smaller than N^2 J_rotor w) that
+  the ground must react: in the yaw scenario it made ~400 kg cm^2/s^2 of the 20 ms-averaged
+  ground yaw moment peak in both arms-swing runs (with 2119 -> 1712, without 3254 -> 3109: the
+  measured ratio 0.65 -> 0.55), and the pitch mode it was added for is unaffected (walk, yaw,
+  tilt-board and standing stable without it). Then the DC motor model with a
   joint PD of up to 20 duty/rad and 0.5 duty s/rad (5.7 N m s/rad on top of the back-EMF) stands
   still (pad force std < 0.01 N, measured); 40 duty/rad with 1 duty s/rad still chatters.
   The approximation: link inertia turns with the link when OTHER joints move it (a real rotor
@@ -143,7 +149,7 @@ import pybullet as pb
 import hsrv_description
 
 GRAVITY = 9.81
-PARENT_SHARE_JOINTS = ("HipYaw", "HipRoll", "HipPitch")  # also give their armature to the parent link
+PARENT_SHARE_JOINTS = ("HipRoll", "HipPitch")  # also give their armature to the parent link
 DEFAULT_FRICTION = 0.8   # rubber pads on a board
 ROBOT_GROUP = 4                       # collision filter group of every robot link
 ROBOT_MASK = 0xFFFF & ~ROBOT_GROUP    # ... which pairs with everything but the robot itself
