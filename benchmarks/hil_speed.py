@@ -33,6 +33,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import tools.cli  # noqa: E402,F401  first: one BLAS thread per process, as every hurohil process runs
+
 from tools.run_scenarios import SCENARIOS, get_scenario  # noqa: E402
 
 TARGET_STACK_RTF = 3.0

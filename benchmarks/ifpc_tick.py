@@ -21,9 +21,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import tools.cli  # noqa: E402,F401  first: one BLAS thread per process, as every hurohil process runs
+
+import numpy as np  # noqa: E402
 
 from firmware_py.ifpc import IfpcController, IfpcParams, ifpc_start_pose  # noqa: E402
 from firmware_py.ifpc_model import IfpcModel  # noqa: E402
