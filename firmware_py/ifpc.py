@@ -159,7 +159,8 @@ class IfpcController:
         self.lead = (p.servo_lead_s if p.servo_lead_s is not None
                      else 1.5 * p.servo_slot_s + 2.0 / p.servo_bandwidth_rad_s)
         self.other = "left" if p.support == "right" else "right"
-        self._g18 = np.repeat([self.kfv, self.kfp, self.kfi], 6)
+        # eq. 20's sum over the three gains as one (6, 18) product: [kfv I | kfp I | kfi I]
+        self._g6x18 = np.hstack([self.kfv * np.eye(6), self.kfp * np.eye(6), self.kfi * np.eye(6)])
         mv = model
         self._sS = mv.leg_slice[p.support]
         self._sO = mv.leg_slice[self.other]
@@ -318,25 +319,29 @@ class IfpcController:
         st = m.evaluate(self.leg_q, self.leg_dq, uq, udq, p.support, self.foot_pose[p.support],
                         with_hands=hand_tick)
         r = st.com
-        hg = st.h
-        iq_model = np.concatenate([hg[:3], hg[3:] + cross3(r, hg[:3])])     # eq. 4, real
+        rm = r.tolist()                         # the model's COM as floats
         if p.feedback == "measured" and "leg_q" in measured:
             com_real, iq_real = self._measured_momentum(np.asarray(measured["leg_q"], float), uq, udq)
-        else:
-            com_real, iq_real = r, iq_model
+            iql, rl = iq_real.tolist(), com_real.tolist()
+        else:                                   # eq. 4 at the model state, on floats
+            h0, h1, h2, h3, h4, h5 = st.h.tolist()
+            iql = [h0, h1, h2, h3 + rm[1] * h2 - rm[2] * h1, h4 + rm[2] * h0 - rm[0] * h2,
+                   h5 + rm[0] * h1 - rm[1] * h0]
+            com_real, rl = r, rm
 
         # real integral terms (trapezoid): eq. 5 and the integral of eq. 5, as floats
-        iql = iq_real.tolist()
-        f = iql[3:] + (m.mass * com_real).tolist()
+        mm = m.mass
+        f = iql[3:] + [mm * rl[0], mm * rl[1], mm * rl[2]]
         fa = self._prev_f if self._prev_f is not None else f
         y = self._int
-        y1 = [y[k] + 0.5 * h * (f[k] + fa[k]) for k in range(3)]
-        self._int = (y1 + [y[k] + 0.5 * h * (f[k] + fa[k]) for k in range(3, 6)]
-                     + [y[k + 6] + 0.5 * h * (y[k] + y1[k]) for k in range(3)])
+        hh = 0.5 * h
+        y1 = [y[0] + hh * (f[0] + fa[0]), y[1] + hh * (f[1] + fa[1]), y[2] + hh * (f[2] + fa[2])]
+        self._int = y1 + [y[3] + hh * (f[3] + fa[3]), y[4] + hh * (f[4] + fa[4]), y[5] + hh * (f[5] + fa[5]),
+                          y[6] + hh * (y[0] + y1[0]), y[7] + hh * (y[1] + y1[1]), y[8] + hh * (y[2] + y1[2])]
         self._prev_f = f
         real = np.array(iql + f[3:] + self._int)                        # iQ, iiQ, iiiQ
         err = ref.stack - real
-        uf = ref.Q + (self._g18 * err).reshape(3, 6).sum(axis=0)        # eq. 20
+        uf = ref.Q + self._g6x18 @ err                                  # eq. 20
 
         # hands (eqs. 16-17) and their reference integration with the speed cap
         if ref.hands_active:
@@ -382,9 +387,9 @@ class IfpcController:
         else:
             rhs = np.concatenate([uf[:3], uf[3:] - cross3(r, uf[:3])]) - known
         acc_s = solve(mmat, rhs)
-        if not np.isfinite(acc_s).all() or np.abs(acc_s).max() > p.max_joint_acc_rad_s2:
-            raise np.linalg.LinAlgError(
-                f"support-leg acceleration {np.abs(acc_s).max():.3g} rad/s^2 (near-singular legs)")
+        peak = float(np.abs(acc_s).max())
+        if not peak <= p.max_joint_acc_rad_s2:              # also NaN
+            raise np.linalg.LinAlgError(f"support-leg acceleration {peak:.3g} rad/s^2 (near-singular legs)")
         dh = mr[:, :6] @ acc_s + known                         # model dh_G/dt
         acc_o = other_map[:, :6] @ acc_s + other_map[:, 6]
         self.base_acc = st.p_s @ acc_s + st.p0
@@ -398,8 +403,11 @@ class IfpcController:
         upper = self.upper_home.copy()
         upper[self._arm_u] = self.arm_q + self.lead * self.arm_dq + 0.5 * self.lead ** 2 * self.arm_ddq
 
-        f_lin = dh[:3] - m.mass * GRAVITY                      # eq. 2 about the feet-frame origin
-        grf_model = np.concatenate([f_lin, dh[3:] + cross3(r, f_lin)])
+        d0, d1, d2, d3, d4, d5 = dh.tolist()                 # eq. 2 about the feet-frame origin
+        g0, g1, g2 = (mm * GRAVITY).tolist()
+        lx, ly, lz = d0 - g0, d1 - g1, d2 - g2               # f_lin; moments: dh_ang + r x f_lin
+        grf_model = np.array([lx, ly, lz, d3 + rm[1] * lz - rm[2] * ly, d4 + rm[2] * lx - rm[0] * lz,
+                              d5 + rm[0] * ly - rm[1] * lx])
         diag: dict[str, Any] = {
             "com_des": ref.com, "com_model": st.com, "com_real": com_real,
             "pid_err": err, "uF": uf,

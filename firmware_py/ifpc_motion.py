@@ -159,8 +159,9 @@ class IfpcMotionGenerator:
                  scenario: EllipseScenario | None = None,
                  angular_momentum: Callable[[float], tuple[np.ndarray, np.ndarray]] | None = None,
                  ) -> None:
-        self.mass = mass
+        self.mass = float(mass)
         self.com0 = np.asarray(com0, float).copy()
+        self._c0 = tuple(self.com0.tolist())     # python floats: numpy scalars cost ~3x per operation
         self.hand0 = {s: np.asarray(p, float).copy() for s, p in hand0.items()}
         self._sides = tuple(self.hand0)
         self._hand0_stack = (np.concatenate([self.hand0[k] for k in self._sides])
@@ -205,7 +206,7 @@ class IfpcMotionGenerator:
     def _integrand(self, t: float) -> list[float]:
         """(r x m vG + L_G, m r_G) at t as six floats."""
         x, z, dx, dz, _, _ = self._planar(t)
-        m, c0 = self.mass, self.com0
+        m, c0 = self.mass, self._c0
         rx, ry, rz = c0[0] + x, c0[1], c0[2] + z
         lx = ly = lz = 0.0
         if self.angular_momentum is not None:
@@ -260,7 +261,7 @@ class IfpcMotionGenerator:
             self._advance(t)
         m, g = self.mass, -float(GRAVITY[2])
         x, z, dx, dz, ddx, ddz = self._planar(t)
-        c0 = self.com0
+        c0 = self._c0
         rx, ry, rz = c0[0] + x, c0[1], c0[2] + z
         if self.angular_momentum is None:
             L = dL = _ZERO3
