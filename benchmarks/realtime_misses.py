@@ -1,9 +1,11 @@
 """Real-time tilt-board: deadline misses per message, printed with what the plant costs per tick.
 
 Why a benchmark and not a test: whether a 10 s wall-clock run misses under 1 % of its deadlines
-depends on this machine's speed and load. Issue 4 asks for < 1 %; on this 2-core VM the plant
-alone needs ~700 us of CPU per 1 ms tick (PyBullet's step ~400 us), so it overruns and catches up,
-and the misses follow from that (the firmware nodes, released by SimTick, report 0 misses).
+depends on this machine's speed and load. Issue 4 asks for < 1 %; on this 2-core VM (2026-12-14,
+12-27 % hypervisor steal) the processes need about 1.5 ms of CPU per 1 ms tick (metrics.json
+cpu_per_tick_us: plant ~700 us with PyBullet's step ~150-380 us, PC104 ~520, recorder ~170,
+Atmega ~95), so the plant overruns and catches up and the DcMotorCmd misses follow from that
+(10 s: 12.2 %; the firmware tasks, released by SimTick, report 0 misses; ServoPulse 0.2 %).
 Run from the repo root:  python benchmarks/realtime_misses.py [--duration 10]
 """
 from __future__ import annotations
