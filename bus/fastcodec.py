@@ -26,6 +26,14 @@ def _raw_range(s: Signal) -> tuple[int, int]:
     return (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
 
 
+def _physical_range(s: Signal) -> tuple[float, float]:
+    """The DBC's [min, max], or where one is missing, the end of what the raw bits can hold."""
+    rlo, rhi = _raw_range(s)
+    ends = (rlo * s.scale + s.offset, rhi * s.scale + s.offset)
+    return (s.minimum if s.minimum is not None else min(ends),
+            s.maximum if s.maximum is not None else max(ends))
+
+
 def _is_identity(s: Signal) -> bool:
     return s.scale == 1 and s.offset == 0 and isinstance(s.scale, int)
 
@@ -146,9 +154,7 @@ class FastMessageCodec:
         lines = ["def pack(v):"]
         for i, name in enumerate(order):
             s = sig[name]
-            rlo, rhi = _raw_range(s)
-            lo = float(s.minimum) if s.minimum is not None else min(rlo * s.scale + s.offset, rhi * s.scale + s.offset)
-            hi = float(s.maximum) if s.maximum is not None else max(rlo * s.scale + s.offset, rhi * s.scale + s.offset)
+            lo, hi = (float(v) for v in _physical_range(s))
             lines.append(f"    x = v[{i}]")
             lines.append(f"    if not x >= {lo!r}: x = {lo!r}")
             lines.append(f"    elif x > {hi!r}: x = {hi!r}")
@@ -167,9 +173,7 @@ def _qualifies(message: Message) -> bool:
 def _random_values(message: Message, rng: random.Random) -> dict[str, float]:
     out = {}
     for s in message.signals:
-        rlo, rhi = _raw_range(s)
-        lo = s.minimum if s.minimum is not None else min(rlo * s.scale + s.offset, rhi * s.scale + s.offset)
-        hi = s.maximum if s.maximum is not None else max(rlo * s.scale + s.offset, rhi * s.scale + s.offset)
+        lo, hi = _physical_range(s)
         v = round((rng.uniform(lo, hi) - s.offset) / s.scale) * s.scale + s.offset
         v = min(max(v, lo), hi)
         out[s.name] = int(v) if _is_identity(s) else v

@@ -174,10 +174,13 @@ class PlantHardware:
             self._fell = touched_ground(w, contact_links(w))
 
     # ---- sensors --------------------------------------------------------------------------
-    def read_encoders(self) -> np.ndarray:
-        if self._enc is None:
+    def _encoder_list(self) -> list[float]:
+        if self._enc is None:                   # a pure function of q: made when first read
             self._enc = self.encoder.read_list(self.world.q_list[:12])
-        return np.array(self._enc)
+        return self._enc
+
+    def read_encoders(self) -> np.ndarray:
+        return np.array(self._encoder_list())
 
     def read_fsr_adc(self) -> np.ndarray:
         return np.array(self._fsr_counts, dtype=np.int64)
@@ -189,9 +192,7 @@ class PlantHardware:
         """The three feedback frames' payloads as fresh plain lists: encoders (12, rad), FSR ADC
         counts (8) and IMU (gyro xyz rad/s, accel xyz m/s^2): the plant node's per-tick path,
         where building numpy arrays only to unpack them again cost ~10 us a tick."""
-        if self._enc is None:
-            self._enc = self.encoder.read_list(self.world.q_list[:12])
-        return list(self._enc), list(self._fsr_counts), [*self.imu._g, *self.imu._f]
+        return list(self._encoder_list()), list(self._fsr_counts), self.imu.read_list()
 
     def ground_truth(self) -> GroundTruth:
         gt = measure(self.world, self.tick * self.DT, self.world.pad_force, self._fell,

@@ -73,3 +73,7 @@ class Imu:
     def read(self) -> tuple[np.ndarray, np.ndarray]:
         """(gyro rad/s (3,), accel m/s^2 (3,)) in the torso frame."""
         return np.array(self._g), np.array(self._f)
+
+    def read_list(self) -> list[float]:
+        """Gyro xyz then accel xyz as one fresh plain list (the plant node's per-tick path)."""
+        return [*self._g, *self._f]

@@ -160,9 +160,9 @@ class _Writer:
         d["Tick"] = tick
         return self.msg.encode(d, scaling=True, padding=True, strict=False)
 
-    def _pack_fast(self, tick: int, v: np.ndarray) -> bytes:
+    def _pack_fast(self, tick: int, values: np.ndarray | list[float]) -> bytes:
         assert self._pack is not None
-        return self._pack([tick, *v.tolist()])
+        return self._pack([tick, *values])
 
     def _matches_cantools(self) -> bool:
         rng = np.random.default_rng(1)
@@ -181,11 +181,8 @@ class _Writer:
     def encode(self, tick: int, values: np.ndarray | list[float]) -> can.Message:
         """The frame for `values` in the writer's signal order (a list, or an array)."""
         tick &= 0xFFFFFFFF
-        if self.fast:
-            assert self._pack is not None
-            data = self._pack([tick, *values])
-        else:
-            data = self._pack_cantools(tick, np.asarray(values, dtype=float))
+        data = (self._pack_fast(tick, values) if self.fast
+                else self._pack_cantools(tick, np.asarray(values, dtype=float)))
         return can.Message(arbitration_id=self.msg.frame_id, is_extended_id=False, is_fd=True,
                            bitrate_switch=True, data=data, dlc=len(data), check=False)
 

@@ -86,12 +86,12 @@ def bus_argv(args: argparse.Namespace) -> list[str]:
     return argv
 
 
-def servo_calibration(args: argparse.Namespace) -> Path | None:
-    """The trim table --servo-calibration names (UserError when it cannot be used)."""
+def servo_calibration(value: str | None) -> Path | None:
+    """The trim table a --servo-calibration value names (UserError when it cannot be used)."""
     from firmware_py.servo_map import calibration_from_arg
     from tools.cli import UserError
     try:
-        return calibration_from_arg(args.servo_calibration)
+        return calibration_from_arg(value)
     except ValueError as exc:
         raise UserError(str(exc)) from None
 
@@ -99,7 +99,7 @@ def servo_calibration(args: argparse.Namespace) -> Path | None:
 def build_controller(args: argparse.Namespace) -> Any:
     if args.controller == "ifpc":
         from firmware_py.ifpc_controller import IfpcOptions, IfpcPc104Controller
-        return IfpcPc104Controller(IfpcOptions(servo_calibration=servo_calibration(args)))
+        return IfpcPc104Controller(IfpcOptions(servo_calibration=servo_calibration(args.servo_calibration)))
     from firmware_py.hurosot import HuroSotController, HuroSotOptions
     return HuroSotController(HuroSotOptions(motion=args.motion, steps=args.steps, zmp_x_m=args.zmp_x_mm / 1000.0,
                                             compensation=args.compensation, arm_swing=args.arm_swing,
@@ -113,7 +113,7 @@ def _paths(args: argparse.Namespace, node: str) -> tuple[str | None, str | None]
 
 
 def main(args: argparse.Namespace) -> int:
-    servo_calibration(args)        # a bad table fails here, in one line, before any bus opens
+    calibration = servo_calibration(args.servo_calibration)   # a bad table fails here, before any bus opens
     if args.node == "all":
         base = [sys.executable, "-m", "tools.cli", "firmware", "--mode", args.mode]
         extra = controller_argv(args) + bus_argv(args)
@@ -145,7 +145,7 @@ def main(args: argparse.Namespace) -> int:
             from firmware_py.model import nominal_model
             from firmware_py.servo_map import ServoMapper, ServoTable
             model = nominal_model()
-            mapper = ServoMapper(ServoTable.from_hardware(model.hardware, servo_calibration(args)),
+            mapper = ServoMapper(ServoTable.from_hardware(model.hardware, calibration),
                                  initial_rad=model.standing_upper_q)
             node = AtmegaNode(bus, mapper, mode=args.mode, log_path=logp, summary_path=sump)
         summary = node.run()

@@ -79,7 +79,7 @@ def main(args: argparse.Namespace) -> int:
               f"{args.seed} --out FILE` and pass --servo-calibration FILE)", file=sys.stderr)
     if calibration is not None:
         from tools.cmd_firmware import servo_calibration
-        servo_calibration(argparse.Namespace(servo_calibration=calibration))   # one line if unusable
+        servo_calibration(calibration)   # one line if unusable
     opt = RunOptions(scenario=sc, out=out, mode=args.mode, compensation=args.compensation,
                      arm_swing=args.arm_swing, controller=args.controller, duration_s=args.duration,
                      seed=args.seed, bus=spec_from_args(args), bus_argv=bus_argv(args),
