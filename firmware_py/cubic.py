@@ -158,8 +158,81 @@ def _roots(a: float, b: float, c: float, d: float) -> list[float]:
 
 
 def least_magnitude_real_root(a: float, b: float, c: float, d: float) -> float | None:
-    """The real root of least |x| of a x^3 + b x^2 + c x + d = 0, or None if there is none."""
-    roots = _roots(float(a), float(b), float(c), float(d))
+    """The real root of least |x| of a x^3 + b x^2 + c x + d = 0, or None if there is none.
+
+    The 1 ms path (twice per period): min(_roots(...), key=abs), first of equals, with the
+    one-real-root / three-real-root branches of _roots and its Newton polishing written inline
+    (same operations in the same order, so the same bits; tested against _roots)."""
+    a, b, c, d = float(a), float(b), float(c), float(d)
+    if not math.isfinite(a + b + c + d) and not all(math.isfinite(v) for v in (a, b, c, d)):
+        raise ValueError(f"cubic coefficients must be finite, got {(a, b, c, d)}")
+    aa, ab, ac, ad = abs(a), abs(b), abs(c), abs(d)
+    scale = max(aa, ab, ac, ad)
+    if scale == 0.0 or aa <= DEGENERATE_REL * scale:
+        return _least(_roots(a, b, c, d))
+    B, C, D = b / a, c / a, d / a
+    shift = B / 3.0
+    p = C - B * B / 3.0
+    q = 2.0 * B * B * B / 27.0 - B * C / 3.0 + D
+    half_q = 0.5 * q
+    third_p = p / 3.0
+    disc = half_q * half_q + third_p * third_p * third_p
+    disc_scale = half_q * half_q + abs(third_p) ** 3
+    if disc_scale == 0.0 or abs(disc) <= 1e-14 * disc_scale:
+        return _least(_roots(a, b, c, d))      # repeated roots: rare, the general code
+    if disc > 0.0:
+        u3 = -half_q - math.copysign(math.sqrt(disc), half_q)
+        u = math.copysign(abs(u3) ** (1.0 / 3.0), u3)
+        t_big = u - third_p / u if u != 0.0 else 0.0
+    else:
+        r = 2.0 * math.sqrt(-third_p)
+        arg = max(-1.0, min(1.0, 3.0 * q / (p * r)))
+        phi = math.acos(arg) / 3.0
+        t_big = r * math.cos(phi)
+        x_big = abs(t_big - shift)
+        t = r * math.cos(phi - 2.0 * math.pi * 1 / 3.0)
+        if abs(t - shift) > x_big:
+            t_big, x_big = t, abs(t - shift)
+        t = r * math.cos(phi - 2.0 * math.pi * 2 / 3.0)
+        if abs(t - shift) > x_big:
+            t_big = t
+    # _polish3(a, b, c, d, t_big - shift, 2)
+    x = t_big - shift
+    f = ((a * x + b) * x + c) * x + d
+    for _ in (0, 1):
+        if f == 0.0:
+            break
+        df = (3.0 * a * x + 2.0 * b) * x + c
+        if df == 0.0:
+            break
+        x_new = x - f / df
+        f_new = ((a * x_new + b) * x_new + c) * x_new + d
+        if not abs(f_new) <= abs(f):
+            break
+        x, f = x_new, f_new
+    best = big = x
+    if big == 0.0:
+        rest = solve_quadratic(a, b, c)
+    else:
+        q0 = -d / big
+        rest = solve_quadratic(a, (q0 - c) / big, q0)
+    for x in rest:
+        # _polish3(a, b, c, d, x, 1)
+        f = ((a * x + b) * x + c) * x + d
+        if f != 0.0:
+            df = (3.0 * a * x + 2.0 * b) * x + c
+            if df != 0.0:
+                x_new = x - f / df
+                f_new = ((a * x_new + b) * x_new + c) * x_new + d
+                if abs(f_new) <= abs(f):
+                    x = x_new
+        if abs(x) < abs(best):
+            best = x
+    return best
+
+
+def _least(roots: list[float]) -> float | None:
+    """The first root of least |x| (None for none)."""
     if not roots:
         return None
     best = roots[0]

@@ -76,15 +76,18 @@ class FsrZmp:
 
 def _feet_frame_lists(foot_L, foot_R) -> tuple[list[float], list[float], list[float], list[float]]:
     """Origin and x, y, z axes of the feet frame as plain lists (see feet_frame)."""
-    RL = foot_L.rotation.T.tolist()   # rows = the foot's axes
-    RR = foot_R.rotation.T.tolist()
-    tL = foot_L.translation.tolist()
-    tR = foot_R.translation.tolist()
-    o = [0.5 * (tL[0] + tR[0]), 0.5 * (tL[1] + tR[1]), 0.5 * (tL[2] + tR[2])]
-    z = [RL[2][0] + RR[2][0], RL[2][1] + RR[2][1], RL[2][2] + RR[2][2]]
+    return _feet_frame_rows(foot_L.homogeneous.tolist(), foot_R.homogeneous.tolist())
+
+
+def _feet_frame_rows(HL: list[list[float]], HR: list[list[float]]
+                     ) -> tuple[list[float], list[float], list[float], list[float]]:
+    """_feet_frame_lists from the two soles' 4x4 homogeneous matrices as nested lists
+    (column j of a rotation = the foot's axis j)."""
+    o = [0.5 * (HL[0][3] + HR[0][3]), 0.5 * (HL[1][3] + HR[1][3]), 0.5 * (HL[2][3] + HR[2][3])]
+    z = [HL[0][2] + HR[0][2], HL[1][2] + HR[1][2], HL[2][2] + HR[2][2]]
     nz = math.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
     z = [z[0] / nz, z[1] / nz, z[2] / nz]
-    x = [RL[0][0] + RR[0][0], RL[0][1] + RR[0][1], RL[0][2] + RR[0][2]]
+    x = [HL[0][0] + HR[0][0], HL[1][0] + HR[1][0], HL[2][0] + HR[2][0]]
     xz = x[0] * z[0] + x[1] * z[1] + x[2] * z[2]
     x = [x[0] - xz * z[0], x[1] - xz * z[1], x[2] - xz * z[2]]
     nx = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
@@ -113,6 +116,7 @@ class FsrZmpEstimator:
         self.gains = np.ones(8) if gains is None else np.asarray(gains, dtype=float).copy()
         # counts are integers: the inverted chain as a lookup table, as a firmware would keep it
         self._lut = self.chain.counts_to_force(np.arange(self.chain.adc_max + 1))
+        self._lut_list = self._lut.tolist()
         self._pad_list = self.pad_xy.tolist()
         self._last_lists = None  # feet frame of the last estimate (origin, x axis, y axis)
 
@@ -154,55 +158,80 @@ class FsrZmpEstimator:
 
     def estimate(self, counts: np.ndarray, leg_q: np.ndarray) -> FsrZmp:
         """ZMP for one sample: counts (8,) in DBC pad order, leg_q (12,) measured angles (rad)."""
-        f = self.gains * np.take(self._lut, self._index(counts), mode="clip")
-        fl = f.tolist()
-        fL = fl[0] + fl[1] + fl[2] + fl[3]
-        fR = fl[4] + fl[5] + fl[6] + fl[7]
-        P = self._pad_list
+        zx, zy, valid, fL, fR, fl, cop_L, cop_R = self.estimate_fast(np.asarray(counts), leg_q)
+        nan2 = (math.nan, math.nan)
+        return FsrZmp(zmp_xy=np.array((zx, zy)), cop_L=np.array(cop_L or nan2), cop_R=np.array(cop_R or nan2),
+                      force_L=fL, force_R=fR, pad_forces=np.array(fl), valid=valid)
+
+    def estimate_fast(self, counts: np.ndarray | list[int], leg_q: np.ndarray) -> tuple[
+            float, float, bool, float, float, list[float], tuple[float, float] | None, tuple[float, float] | None]:
+        """estimate() on plain python numbers, the 1 ms path: counts (8,) an array or a list of ints.
+
+        Returns (zmp_x, zmp_y, valid, force_L, force_R, pad forces (8 floats), cop_L, cop_R), the
+        ZMP nan when not valid, a CoP None when its foot carries less than the threshold. Same
+        arithmetic, in the same order, as estimate() (which calls it)."""
+        if isinstance(counts, np.ndarray):
+            counts = (counts if counts.dtype.kind in "iu" else self._index(counts)).tolist()
+        lut = self._lut_list
+        top = len(lut) - 1
+        fl = [g * lut[(k if k <= top else top) if k >= 0 else 0]          # np.take(mode="clip")
+              for g, k in zip(self.gains.tolist(), counts)]
+        f0, f1, f2, f3, f4, f5, f6, f7 = fl
+        fL = f0 + f1 + f2 + f3
+        fR = f4 + f5 + f6 + f7
+        (p0x, p0y), (p1x, p1y), (p2x, p2y), (p3x, p3y), (p4x, p4y), (p5x, p5y), (p6x, p6y), (p7x, p7y) = \
+            self._pad_list
         thr = self.min_foot_force_n
-        nan2 = np.full(2, math.nan)
-        if fL >= thr:
-            cop_L = np.array([sum(fl[i] * P[i][0] for i in range(4)) / fL,
-                              sum(fl[i] * P[i][1] for i in range(4)) / fL])
-        else:
-            cop_L = nan2
-        if fR >= thr:
-            cop_R = np.array([sum(fl[i] * P[i][0] for i in range(4, 8)) / fR,
-                              sum(fl[i] * P[i][1] for i in range(4, 8)) / fR])
-        else:
-            cop_R = nan2.copy()
         L, R = self.model.foot_poses(leg_q)
-        o, ex, ey, ez = _feet_frame_lists(L, R)
+        HL = L.homogeneous.tolist()
+        HR = R.homogeneous.tolist()
+        o, ex, ey, _ = _feet_frame_rows(HL, HR)
         self._last_lists = (o, ex, ey)
         # each loaded foot's CoP point, then their force-weighted mean in the feet frame
         px = py = pz = 0.0
         den = 0.0
-        for pose, cop, fz in ((L, cop_L, fL), (R, cop_R, fR)):
-            if fz >= thr:
-                Rp = pose.rotation.tolist()
-                t = pose.translation.tolist()
-                cx, cy = float(cop[0]), float(cop[1])
-                px += fz * (t[0] + Rp[0][0] * cx + Rp[0][1] * cy)
-                py += fz * (t[1] + Rp[1][0] * cx + Rp[1][1] * cy)
-                pz += fz * (t[2] + Rp[2][0] * cx + Rp[2][1] * cy)
-                den += fz
+        cop_L = cop_R = None
+        if fL >= thr:
+            cx = (f0 * p0x + f1 * p1x + f2 * p2x + f3 * p3x) / fL
+            cy = (f0 * p0y + f1 * p1y + f2 * p2y + f3 * p3y) / fL
+            cop_L = (cx, cy)
+            H = HL
+            px += fL * (H[0][3] + H[0][0] * cx + H[0][1] * cy)
+            py += fL * (H[1][3] + H[1][0] * cx + H[1][1] * cy)
+            pz += fL * (H[2][3] + H[2][0] * cx + H[2][1] * cy)
+            den += fL
+        if fR >= thr:
+            cx = (f4 * p4x + f5 * p5x + f6 * p6x + f7 * p7x) / fR
+            cy = (f4 * p4y + f5 * p5y + f6 * p6y + f7 * p7y) / fR
+            cop_R = (cx, cy)
+            H = HR
+            px += fR * (H[0][3] + H[0][0] * cx + H[0][1] * cy)
+            py += fR * (H[1][3] + H[1][0] * cx + H[1][1] * cy)
+            pz += fR * (H[2][3] + H[2][0] * cx + H[2][1] * cy)
+            den += fR
         valid = den > 0
         if valid:
             dx, dy, dz = px / den - o[0], py / den - o[1], pz / den - o[2]
-            zmp = np.array([ex[0] * dx + ex[1] * dy + ex[2] * dz, ey[0] * dx + ey[1] * dy + ey[2] * dz])
+            zx = ex[0] * dx + ex[1] * dy + ex[2] * dz
+            zy = ey[0] * dx + ey[1] * dy + ey[2] * dz
         else:
-            zmp = nan2.copy()
-        return FsrZmp(zmp_xy=zmp, cop_L=cop_L, cop_R=cop_R,
-                      force_L=fL, force_R=fR, pad_forces=f, valid=valid)
+            zx = zy = math.nan
+        return zx, zy, valid, fL, fR, fl, cop_L, cop_R
 
     def pelvis_xy_in_feet_frame(self) -> np.ndarray:
         """The pelvis origin (x, y) in the feet frame of the last estimate() (saves a second leg
         FK when the compensation needs its pivot there)."""
         if self._last_lists is None:
             raise RuntimeError("call estimate() first")
+        return np.array(self.pelvis_xy_floats())
+
+    def pelvis_xy_floats(self) -> tuple[float, float]:
+        """pelvis_xy_in_feet_frame() as two python floats."""
+        if self._last_lists is None:
+            raise RuntimeError("call estimate() first")
         o, ex, ey = self._last_lists
-        return np.array([-(ex[0] * o[0] + ex[1] * o[1] + ex[2] * o[2]),
-                         -(ey[0] * o[0] + ey[1] * o[1] + ey[2] * o[2])])
+        return (-(ex[0] * o[0] + ex[1] * o[1] + ex[2] * o[2]),
+                -(ey[0] * o[0] + ey[1] * o[1] + ey[2] * o[2]))
 
     def _pad_positions_feet(self, leg_q: np.ndarray) -> np.ndarray:
         """(8, 2) pad positions in the feet frame for a leg posture."""

@@ -127,6 +127,7 @@ class HuroSotController:
         # swing) 2700 -> 2040 kg cm^2/s^2. Standing plans have zero joint speeds: no change.
         self._qd_plan = np.gradient(self.plan.leg_q, self.plan.dt, axis=0) if options.velocity_ff else None
         self._b_ff = self.pid.kd + motor.gear ** 2 * motor.efficiency * motor.kt * motor.ke / motor.resistance
+        self._ff_vel = None if self._qd_plan is None else self._b_ff * self._qd_plan   # (N, 12) N m per plan row
         pend_x = hip_pendulum(m, self.plan.leg_q[0]) if options.pivot == "hip" else m.upper_body_pendulum("pitch")
         self.comp_x = AxisCompensator(pend_x, CompensatorConfig.for_motion(
             options.motion, theta_max_rad=options.comp_theta_max_rad))
@@ -148,7 +149,8 @@ class HuroSotController:
         M = self.model.total_mass
         self._reaction = np.array([-(p.m_u / M) * (p.z_o + p.l_u) * p.l_u / 9.81
                                    for p in (self.comp_x.pend, self.comp_y.pend)])
-        self._theta_hist = np.zeros((3, 2))
+        self._reaction_xy = tuple(self._reaction.tolist())
+        self._theta_hist = ((0.0, 0.0),) * 3     # (x, y) compensation angles of the last 3 periods
 
     # ------------------------------------------------------------------ helpers
     def _phase(self, tick: int) -> str:
@@ -173,59 +175,61 @@ class HuroSotController:
             i = plan.index(s.tick - self.run_tick0)
         else:
             i = 0
-        q_des = plan.leg_q[i].copy()
+        q_des = plan.leg_q[i].tolist()      # python floats below: the same arithmetic, ~1 us less per op
         upper = plan.upper_q[i].copy()
         ramp_a = 1.0
         if phase == "ramp":
             a = (s.tick - self.t0_tick) * 1e-3 / self.opt.ramp_s
             ramp_a = 0.5 - 0.5 * math.cos(math.pi * min(a, 1.0))
-            q_des = (1 - ramp_a) * self.q_start + ramp_a * q_des
-        zmp = self.fsr.estimate(s.fsr_counts, s.leg_q)
-        force = zmp.total_force
+            q_des = [(1 - ramp_a) * q0 + ramp_a * q for q0, q in zip(self.q_start.tolist(), q_des)]
+        zx, zy, zmp_valid, fL, fR, pad_forces, _, _ = self.fsr.estimate_fast(s.fsr_counts, s.leg_q)
+        force = fL + fR
         if phase == "calibrate":
             self._calib.append(s.fsr_counts.copy())
             if len(self._calib) * 1e-3 >= self.opt.calib_s:
                 self.fsr.calibrate(np.array(self._calib))
                 self.calibrated = True
-        zmp_des = plan.zmp_feet[i]
-        if phase == "run" and self.opt.compensation and zmp.valid:
+        zdx, zdy = plan.zmp_feet[i].tolist()
+        if phase == "run" and self.opt.compensation and zmp_valid:
             # the ZMP answers an upper-body swing at once with the opposite sign (the reaction of
             # its acceleration: a zero at sqrt(g / COM height) ~ 6 rad/s), so the compensator is
             # fed the static ZMP: the measured one less the reaction of its own last commands
-            th = self._theta_hist
-            theta_ddot = (th[0] - 2 * th[1] + th[2]) * 1e6          # rad/s^2 at T = 1 ms
-            static = zmp.zmp_xy - self._reaction * theta_ddot
-            pivot = self.fsr.pelvis_xy_in_feet_frame()             # M_B about the pivot (eq. 8)
-            self.comp_x.update(float(zmp_des[0]), float(static[0]), force, float(pivot[0]))
+            (x0, y0), (x1, y1), (x2, y2) = self._theta_hist
+            rx, ry = self._reaction_xy                             # rad/s^2 at T = 1 ms below
+            pvx, pvy = self.fsr.pelvis_xy_floats()                 # M_B about the pivot (eq. 8)
+            self.comp_x.update(zdx, zx - rx * ((x0 - 2 * x1 + x2) * 1e6), force, pvx)
             if self.roll_active:
-                self.comp_y.update(float(zmp_des[1]), float(static[1]), force, float(pivot[1]))
-        self._theta_hist[1:] = self._theta_hist[:-1].copy()
-        self._theta_hist[0] = (self.comp_x.theta, self.comp_y.theta)
+                self.comp_y.update(zdy, zy - ry * ((y0 - 2 * y1 + y2) * 1e6), force, pvy)
+        self._theta_hist = ((self.comp_x.theta, self.comp_y.theta),) + self._theta_hist[:2]
         dx, dy = self.comp_x.joint_angle, self.comp_y.joint_angle
         if self.opt.pivot == "hip":
-            q_des[HIP_PITCH] += dx
+            for j in HIP_PITCH:
+                q_des[j] += dx
         else:
             upper[WAIST_PITCH] += dx
         upper[WAIST_ROLL] += dy
         self.upper = upper
         tau_ff = None                      # the plan's quasi-static torques, faded in with the ramp
         if plan.tau_ff is not None:
-            tau_ff = plan.tau_ff[i] * (ramp_a if phase == "ramp" else 1.0)
-        if self._qd_plan is not None and phase == "run":
-            tau_ff = self._b_ff * self._qd_plan[i] + (0.0 if tau_ff is None else tau_ff)
-        duty = self.pid.update(q_des, s.leg_q, tau_ff)
-        meas = zmp.zmp_xy if zmp.valid else np.full(2, math.nan)
+            tau_ff = plan.tau_ff[i].tolist()
+            if phase == "ramp":
+                tau_ff = [t * ramp_a for t in tau_ff]
+        if self._ff_vel is not None and phase == "run":
+            ffv = self._ff_vel[i].tolist()
+            tau_ff = [v + 0.0 for v in ffv] if tau_ff is None else [v + t for v, t in zip(ffv, tau_ff)]
+        duty = self.pid.update_list(q_des, s.leg_q.tolist(), tau_ff)
+        meas = (zx, zy)                    # nan, nan when not valid
         yaw = float(plan.yaw_moment[i]) if phase == "run" else 0.0
-        tel = {"ZmpDesX": float(zmp_des[0]), "ZmpDesY": float(zmp_des[1]),
+        tel = {"ZmpDesX": zdx, "ZmpDesY": zdy,
                "CompPitch": self.comp_x.theta, "CompRoll": self.comp_y.theta,
                "FsrForceSum": max(force, 0.0), "YawMomentPlanned": yaw, "GaitPhase": int(plan.phase[i])}
-        if zmp.valid:
-            tel.update(ZmpMeasX=float(meas[0]), ZmpMeasY=float(meas[1]))
-        log = {"zmp_meas": meas, "zmp_des": np.asarray(zmp_des, float), "theta": np.array([self.comp_x.theta, self.comp_y.theta]),
-               "q_des": q_des, "fsr_force": zmp.pad_forces, "yaw_planned": yaw,
+        if zmp_valid:
+            tel.update(ZmpMeasX=zx, ZmpMeasY=zy)
+        log = {"zmp_meas": meas, "zmp_des": (zdx, zdy), "theta": (self.comp_x.theta, self.comp_y.theta),
+               "q_des": q_des, "fsr_force": pad_forces, "yaw_planned": yaw,
                "yaw_planned_noswing": float(plan.yaw_moment_no_swing[i]) if phase == "run" else 0.0,
                "phase_code": {"ramp": 0, "calibrate": 1, "run": 2}[phase],
-               "plan_index": i, "step_index": int(plan.info.get("step_of", np.zeros(1, int))[i]) if "step_of" in plan.info else 0}
+               "plan_index": i, "step_index": int(plan.info["step_of"][i]) if "step_of" in plan.info else 0}
         return Command(duty=duty, upper_targets=upper, telemetry=tel, log=log)
 
     def safe(self, s: Sensors) -> Command:

@@ -88,31 +88,99 @@ class JointPid:
 
     def reset(self, measured: np.ndarray | None = None) -> None:
         n = len(LEG_JOINTS)
-        self.integral = np.zeros(n)            # integral term, N m
-        self.velocity = np.zeros(n)            # filtered joint speed estimate, rad/s
-        self._last = None if measured is None else np.array(measured, dtype=float)
-        self.last_duty = np.zeros(n)
-        self.saturated = np.zeros(n, dtype=bool)
+        # the state as python floats: on 12 elements a loop of float arithmetic is ~3x faster than
+        # the ~20 numpy operations it replaces (each costs ~1 us of call overhead), same numbers
+        self._integral = [0.0] * n             # integral term, N m
+        self._velocity = [0.0] * n             # filtered joint speed estimate, rad/s
+        self._last = None if measured is None else np.array(measured, dtype=float).tolist()
+        self._last_duty = [0.0] * n
+        self._saturated = [False] * n
+        # gains as lists (read at construction: change them through PidGains, not the arrays)
+        self._rows = list(zip(self.kp.tolist(), self.kd.tolist(), self._ki_dt.tolist(),
+                              self.i_limit.tolist(), self._duty_per_nm.tolist(),
+                              np.asarray(self._duty_per_rad_s, float).tolist()))
+
+    @property
+    def integral(self) -> np.ndarray:
+        """Integral terms (12,), N m."""
+        return np.array(self._integral)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """Filtered joint speed estimates (12,), rad/s."""
+        return np.array(self._velocity)
+
+    @property
+    def last_duty(self) -> np.ndarray:
+        return np.array(self._last_duty)
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """Joints whose duty was clipped at the last update (12,) bool."""
+        return np.array(self._saturated, dtype=bool)
 
     def update(self, target: np.ndarray, measured: np.ndarray,
                tau_ff: np.ndarray | None = None) -> np.ndarray:
-        """Duties (12,) in [-1, 1] for targets and encoder angles (rad); tau_ff (N m) optional."""
-        measured = np.array(measured, dtype=float)   # a copy: kept for the next derivative
-        err = target - measured
-        if self._last is not None:
-            self.velocity += self._d_alpha * ((measured - self._last) * self._inv_dt - self.velocity)
-        self._last = measured
-        tau = self.kp * err + self.integral - self.kd * self.velocity
-        if tau_ff is not None:
-            tau += tau_ff
-        duty = tau * self._duty_per_nm
-        if self.bemf:
-            duty += self._duty_per_rad_s * self.velocity
-        clipped = np.minimum(np.maximum(duty, -1.0), 1.0)
-        self.saturated = clipped != duty
-        # conditional integration: freeze where saturated and the error pushes further out
-        freeze = self.saturated & ((err > 0) == (duty > 0))
-        self.integral = np.minimum(np.maximum(
-            np.where(freeze, self.integral, self.integral + self._ki_dt * err), -self.i_limit), self.i_limit)
-        self.last_duty = clipped
-        return clipped
+        """Duties (12,) in [-1, 1] for targets and encoder angles (rad); tau_ff (N m) optional
+        (each a (12,) array or anything that broadcasts to one)."""
+        return np.array(self.update_list(_as_list(target), _as_list(measured),
+                                         None if tau_ff is None else _as_list(tau_ff)))
+
+    def update_list(self, t: list[float], m: list[float], ff: list[float] | None = None) -> list[float]:
+        """update() on plain lists of 12 python floats (the 1 ms path; the caller's `m` is kept).
+
+        Element by element the same IEEE operations, in the same order, as the array form
+        err = t - m; v += a ((m - m_last) / T - v); tau = kp err + I - kd v (+ tau_ff);
+        duty = tau * duty_per_nm (+ bemf v); clip; conditional integration; clip I."""
+        last = self._last
+        vel = self._velocity
+        if last is not None:
+            a = self._d_alpha
+            inv_dt = self._inv_dt
+            vel = [v + a * ((mi - li) * inv_dt - v) for v, mi, li in zip(vel, m, last)]
+            self._velocity = vel
+        self._last = m
+        bemf = self.bemf
+        out = []
+        integ = []
+        sat = []
+        for (kp, kd, ki_dt, ilim, dpn, dprs), tj, mj, vj, ij, fj in zip(
+                self._rows, t, m, vel, self._integral, ff if ff is not None else _NO_FF):
+            err = tj - mj
+            tau = kp * err + ij - kd * vj
+            if fj is not None:
+                tau = tau + fj
+            duty = tau * dpn
+            if bemf:
+                duty = duty + dprs * vj
+            if duty > 1.0:          # np.minimum(np.maximum(duty, -1), 1); nan stays nan
+                c = 1.0
+            elif duty < -1.0:
+                c = -1.0
+            else:
+                c = duty
+            s = c != duty
+            if not (s and (err > 0) == (duty > 0)):   # conditional integration
+                ij = ij + ki_dt * err
+            if ij < -ilim:
+                ij = -ilim
+            elif ij > ilim:
+                ij = ilim
+            out.append(c)
+            integ.append(ij)
+            sat.append(s)
+        self._integral = integ
+        self._saturated = sat
+        self._last_duty = out
+        return out
+
+
+_NO_FF = (None,) * len(LEG_JOINTS)
+
+
+def _as_list(x) -> list[float]:
+    """(12,) python floats from an array, a sequence or a scalar (broadcast)."""
+    a = np.asarray(x, dtype=float)
+    if a.shape != (len(LEG_JOINTS),):
+        a = np.broadcast_to(a, (len(LEG_JOINTS),))
+    return a.tolist()

@@ -79,10 +79,31 @@ class Pc104Node:
         self._get_pos = operator.itemgetter(*self._pos)
         self._get_fsr = operator.itemgetter(*self._fsr)
         self._get_imu = operator.itemgetter(*_IMU_SIGNALS)
+        # the frames of every tick, decoded by the codec's generated decoder without its general
+        # dispatch (frame id -> (name, decoder, payload length)); anything unusual takes codec.decode
+        self._fast_rx: dict[int, tuple[str, Any, int]] = {}
+        for name in (*FEEDBACK, "SimTick"):
+            m, fc = self.codec.message(name), self.codec.fast_codec(name)
+            if fc is not None and not m.is_extended_frame:
+                self._fast_rx[m.frame_id] = (name, fc.decode_checked, m.length)
+        self._tel_limits = _dbc_limits(self.codec, "Pc104Telemetry")
 
     # --- read --------------------------------------------------------------------------------
+    def _decode(self, frame: can.Message) -> tuple[str, dict[str, float]] | None:
+        """codec.decode(frame), the same result and counts, ~2 us less for the per-tick frames."""
+        fast = self._fast_rx.get(frame.arbitration_id)
+        if fast is not None and not (frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame):
+            name, decode, length = fast
+            data = frame.data
+            if len(data) == length:
+                values, bad = decode(bytes(data))
+                if bad is None:
+                    self.codec.decoded += 1
+                    return name, values
+        return self.codec.decode(frame)   # counts what is wrong with it
+
     def _handle(self, frame: can.Message) -> str | None:
-        decoded = self.codec.decode(frame)
+        decoded = self._decode(frame)
         if decoded is None:
             return None
         name, values = decoded
@@ -95,8 +116,10 @@ class Pc104Node:
         return name
 
     def _stale(self) -> tuple[str, ...]:
-        return tuple(n for n in FEEDBACK
-                     if n not in self.updated_at or self._period - self.updated_at[n] >= self.stale_periods)
+        u, k, lim = self.updated_at, self._period, self.stale_periods
+        if len(u) == 3 and k - min(u.values()) < lim:
+            return ()
+        return tuple(n for n in FEEDBACK if n not in u or k - u[n] >= lim)
 
     def _sensors(self, tick: int, t: float) -> Sensors:
         latest = self.latest
@@ -113,8 +136,9 @@ class Pc104Node:
             fsr = vals("FsrFeedback", self._fsr)
             imu = vals("ImuFeedback", _IMU_SIGNALS)
         # dtypes as the values come (the codec gives FSR counts as ints: the estimator indexes by them)
+        imu_a = np.array(imu)
         return Sensors(tick=tick, t=t, leg_q=np.array(enc), fsr_counts=np.array(fsr),
-                       gyro=np.array(imu[:3]), acc=np.array(imu[3:]), stale=stale)
+                       gyro=imu_a[:3], acc=imu_a[3:], stale=stale)
 
     # --- update + write ----------------------------------------------------------------------
     def _step(self, tick: int, t: float, fb_tick: int) -> None:
@@ -145,20 +169,20 @@ class Pc104Node:
         send_message(self.bus, self.codec, name, signals)
 
     def _write(self, tick: int, fb_tick: int, cmd: Command) -> None:
-        duty = np.clip(cmd.duty, -1.0, 1.0)
-        sig = dict(zip(self._duty, duty.tolist()))
-        sig.update(Tick=fb_tick, Enable=int(bool(cmd.enable) and self.node_mode == MODE_RUN))
+        sig = dict(zip(self._duty, _clip_list(cmd.duty, 1.0)))    # np.clip(duty, -1, 1)
+        sig["Tick"] = fb_tick
+        sig["Enable"] = int(bool(cmd.enable) and self.node_mode == MODE_RUN)
         self._send("DcMotorCmd", sig)
-        self._upper = np.asarray(cmd.upper_targets, dtype=float)
         if tick % UPPER_PERIOD_TICKS == 0:
-            tgt = dict(zip(self._target, np.clip(self._upper, -3.2767, 3.2767).tolist()))
+            self._upper = np.asarray(cmd.upper_targets, dtype=float)
+            tgt = dict(zip(self._target, _clip_list(self._upper, 3.2767)))
             tgt["Tick"] = fb_tick
             self._send("UpperBodyTarget", tgt)
         if tick % STATUS_PERIOD_TICKS == STATUS_PHASE_TICKS:
             if cmd.telemetry:
                 tel = {k: float(v) for k, v in cmd.telemetry.items()}
                 tel["Tick"] = fb_tick
-                self._send("Pc104Telemetry", _clip_to_dbc(self.codec, "Pc104Telemetry", tel))
+                self._send("Pc104Telemetry", _clip_to_limits(self._tel_limits, tel))
             self._send_status(fb_tick)
 
     def _send_status(self, tick: int) -> None:
@@ -226,7 +250,7 @@ class Pc104Node:
             if frame is not None:
                 last_frame_wall = monotonic()
                 if frame.arbitration_id == tick_id and not frame.is_extended_id:
-                    decoded = self.codec.decode(frame)
+                    decoded = self._decode(frame)
                     if decoded is not None:
                         if decoded[1].get("Mode") == 2:  # STOPPING
                             self.stop.set("plant stopping")
@@ -270,13 +294,28 @@ class Pc104Node:
 
 def _clip_to_dbc(codec: Codec, message: str, signals: dict[str, float]) -> dict[str, float]:
     """Telemetry is informative: saturate it at the DBC limits rather than refuse to send it."""
+    return _clip_to_limits(_dbc_limits(codec, message), signals)
+
+
+def _dbc_limits(codec: Codec, message: str) -> list[tuple[str, float | None, float | None]]:
+    """(signal, minimum, maximum) of a message in DBC order (None where the DBC gives none)."""
+    return [(s.name, s.minimum, s.maximum) for s in codec.message(message).signals]
+
+
+def _clip_to_limits(limits: list[tuple[str, float | None, float | None]],
+                    signals: dict[str, float]) -> dict[str, float]:
     out = {}
-    for s in codec.message(message).signals:
-        if s.name in signals:
-            v = signals[s.name]
-            lo = s.minimum if s.minimum is not None else v
-            hi = s.maximum if s.maximum is not None else v
-            out[s.name] = float(min(max(v, lo), hi))
+    for name, lo, hi in limits:
+        if name in signals:
+            v = signals[name]
+            out[name] = float(min(max(v, v if lo is None else lo), v if hi is None else hi))
         else:
-            out[s.name] = 0.0
+            out[name] = 0.0
     return out
+
+
+def _clip_list(values: Any, limit: float) -> list[float]:
+    """np.clip(values, -limit, limit).tolist() for a short vector, in python (nan passes through)."""
+    vals = values.tolist() if isinstance(values, np.ndarray) else values
+    lo = -limit
+    return [float(lo if v < lo else (limit if v > limit else v)) for v in vals]
