@@ -11,6 +11,7 @@ real bus. Nothing about robots here: which sender releases when is the caller's 
 from __future__ import annotations
 
 import heapq
+import math
 from typing import Callable
 
 import can
@@ -28,17 +29,27 @@ class ArbitrationStamper:
         self._release = release_offset_s
         self._duration = duration_s
         self.tick_s = tick_s
-        # entries (release_s, arbitration_id, seq, msg, duration_s): plain tuples compare in C
-        # (seq is unique, so msg is never compared); an ordered dataclass cost ~30 comparisons'
-        # worth of Python calls per frame in the recorder thread
-        self._queue: list[tuple] = []    # by release time
+        # frames wait in groups by release time (a tick has a few: one per sender phase), so a
+        # frame costs one list append to queue and one push and pop among the released ones.
+        # Entries are plain tuples (arbitration_id, seq, msg, duration_s, release_s): they compare
+        # in C, and seq is unique, so msg is never compared
+        self._groups: dict[float, list[tuple]] = {}   # release_s -> entries
+        self._times: list[float] = []                 # heap of the release times in _groups
         self._seq = 0
         self._bus_free_s = 0.0
 
     def add(self, tick: int, msg: can.Message) -> None:
-        rel = tick * self.tick_s + self._release(msg)
+        self.add_at(tick, msg, self._release(msg), self._duration(msg))
+
+    def add_at(self, tick: int, msg: can.Message, offset_s: float, duration_s: float) -> None:
+        """`add` for a caller that knows msg's release offset and duration (say, cached per ID)."""
+        rel = tick * self.tick_s + offset_s
         self._seq += 1
-        heapq.heappush(self._queue, (rel, msg.arbitration_id, self._seq, msg, self._duration(msg)))
+        group = self._groups.get(rel)
+        if group is None:
+            group = self._groups[rel] = []
+            heapq.heappush(self._times, rel)
+        group.append((msg.arbitration_id, self._seq, msg, duration_s, rel))
 
     def flush(self, upto_s: float | None = None) -> list[can.Message]:
         """Arbitrate every frame that starts before `upto_s` (all with None); stamp and return them.
@@ -47,23 +58,42 @@ class ArbitrationStamper:
         whose frames may still be arriving.
         """
         out: list[can.Message] = []
-        queue = self._queue
+        append = out.append
+        times, groups = self._times, self._groups
         push, pop = heapq.heappush, heapq.heappop
-        ready: list[tuple] = []   # (id, seq, entry): priority among released frames
-        while queue or ready:
-            t = self._bus_free_s
-            if not ready:
-                t = max(t, queue[0][0])
-            while queue and queue[0][0] <= t:
-                p = pop(queue)
-                push(ready, (p[1], p[2], p))
-            if upto_s is not None and t >= upto_s:
-                for _, _, p in ready:               # not started yet: back to wait for later frames
-                    push(queue, p)
+        ready: list[tuple] = []   # released frames, by priority (id, seq)
+        upto = math.inf if upto_s is None else upto_s
+        free = self._bus_free_s   # when the frame on the wire ends
+        while times or ready:
+            t = free
+            if not ready and times[0] > t:
+                t = times[0]
+            while times and times[0] <= t:
+                group = groups.pop(pop(times))
+                if ready:
+                    for e in group:
+                        push(ready, e)
+                else:
+                    ready = group
+                    heapq.heapify(ready)
+            if t >= upto:
+                for e in ready:               # not started yet: back to wait for later frames
+                    group = groups.get(e[4])
+                    if group is None:
+                        group = groups[e[4]] = []
+                        push(times, e[4])
+                    group.append(e)
                 break
-            p = pop(ready)[2]
-            end = t + p[4]
-            p[3].timestamp = end
-            self._bus_free_s = end
-            out.append(p[3])
+            # send released frames by priority until the next release or upto_s (no new
+            # competitor can join before then)
+            until = times[0] if times and times[0] < upto else upto
+            while True:
+                e = pop(ready)
+                free = t + e[3]
+                e[2].timestamp = free
+                append(e[2])
+                if not ready or free >= until:
+                    break
+                t = free
+        self._bus_free_s = free
         return out

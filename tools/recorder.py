@@ -15,6 +15,7 @@ their receive timestamps (wall clock) and are written at once.
 from __future__ import annotations
 
 import logging
+import struct
 import threading
 import time
 from collections import Counter
@@ -26,8 +27,10 @@ from can.util import channel2int
 from bus.codec import Codec
 from bus.frame_timing import frame_time_s
 from bus.sim_schedule import ArbitrationStamper
+from tools.trace_writers import open_writer
 
 log = logging.getLogger(__name__)
+_TICK = struct.Struct("<I")
 
 PC104_PHASE_S = 520e-6    # after the plant's largest per-tick burst (feedback + status, 509 us)
 ATMEGA_PHASE_S = 620e-6   # after the UpperBodyTarget it answers
@@ -50,7 +53,8 @@ class TraceRecorder:
         self.bitrate = bitrate
         self.data_bitrate = data_bitrate
         self.batch_s = (LOCKSTEP_BATCH_S if lockstep else 0.0) if batch_s is None else float(batch_s)
-        self.writer = can.Logger(str(self.path))
+        self.writer = open_writer(self.path)
+        self._write_many = getattr(self.writer, "write_many", None) or self._write_each
         self.frames = 0
         self.by_id: Counter[int] = Counter()
         self.tick = -1               # newest SimTick seen
@@ -62,8 +66,11 @@ class TraceRecorder:
         self._tick_ids = {m.frame_id for m in self.codec.db.messages
                           if any(sg.name == "Tick" and sg.start == 0 and sg.length == 32
                                  and sg.byte_order == "little_endian" for sg in m.signals)}
-        phase = {m.frame_id: SENDER_PHASE_S.get((m.senders or [""])[0], 0.0) for m in self.codec.db.messages}
-        self._stamper = ArbitrationStamper(lambda msg: phase.get(msg.arbitration_id, 0.0), self._duration)
+        self._phase = {m.frame_id: SENDER_PHASE_S.get((m.senders or [""])[0], 0.0) for m in self.codec.db.messages}
+        self._stamper = ArbitrationStamper(lambda msg: self._phase.get(msg.arbitration_id, 0.0), self._duration)
+        # per kind of frame (id, extended, payload length, fd, brs): (is SimTick, Tick readable,
+        # release offset s, duration s), so a frame costs one dict look-up (see on_frames)
+        self._kinds: dict[tuple, tuple[bool, bool, float, float]] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="trace-recorder", daemon=True)
         self._frame_time: dict[tuple[int, bool, bool, bool], float] = {}
@@ -87,8 +94,9 @@ class TraceRecorder:
         """Drain the bus. In lockstep the stamps come from the model, not from when a frame was
         read, so the thread reads in batches: everything queued, then a `batch_s` nap (the bus
         queues thousands of frames per receiver). One wake-up per batch instead of one per frame
-        leaves the CPU to the plant and the firmware on a 2-core machine. From tick 1 on (see
-        below). Real time: every frame at once (its receive timestamp is the trace's)."""
+        leaves the CPU to the plant and the firmware on a 2-core machine, and a batch is stamped
+        and written in one go (on_frames). From tick 1 on (see below). Real time: every frame at
+        once (its receive timestamp is the trace's)."""
         recv = self.bus.recv
         cpu0 = time.thread_time()
         try:
@@ -96,14 +104,18 @@ class TraceRecorder:
                 msg = recv(timeout=0.05)
                 if msg is None:
                     continue
-                self.on_frame(msg)
                 # not before tick 1: until then INIT announcements (Tick 0, any sender) and the first
                 # SimTick race, and a batch read round-robin across senders would slot an INIT frame
                 # sent before SimTick(0) into tick 0 (a "repeated" status in the trace check)
                 if self.batch_s > 0 and self.tick >= 1:
+                    batch = [msg]
+                    append = batch.append
                     while (msg := recv(timeout=0)) is not None:
-                        self.on_frame(msg)
+                        append(msg)
+                    self.on_frames(batch)
                     self._stop.wait(self.batch_s)
+                else:
+                    self.on_frames((msg,))
         finally:
             self.cpu_s = time.thread_time() - cpu0
 
@@ -120,35 +132,77 @@ class TraceRecorder:
         return c
 
     def on_frame(self, msg: can.Message) -> None:
-        msg.channel = self._channel(msg.channel)
-        self.frames += 1
-        self.by_id[msg.arbitration_id] += 1
-        new_tick = False
-        if msg.arbitration_id == self._tick_id and not msg.is_extended_id and len(msg.data) >= 5:
-            k = int.from_bytes(bytes(msg.data[0:4]), "little")
-            self.tick_mode = msg.data[4] & 0x3
-            if k > self.tick:
-                self.tick, new_tick = k, True
-                now = time.monotonic()
-                if self.first_tick_wall is None:
-                    self.first_tick_wall = now
-                self.last_tick_wall = now
-        if not self.lockstep or self.tick < 0:   # real time, or before time starts (INIT announcements)
-            if self.lockstep:
-                msg.timestamp = 0.0
+        self.on_frames((msg,))
+
+    def _kind(self, key: tuple) -> tuple[bool, bool, float, float]:
+        """(is SimTick, Tick readable, release offset s, duration s) of frames like key's."""
+        aid, ext, n, fd, brs = key
+        d = frame_time_s(n, fd=fd, brs=brs, extended=ext, bitrate=self.bitrate,
+                         data_bitrate=self.data_bitrate if fd else None)
+        kind = (aid == self._tick_id and not ext and n >= 5, aid in self._tick_ids and not ext and n >= 4,
+                self._phase.get(aid, 0.0), d)
+        self._kinds[key] = kind
+        return kind
+
+    def on_frames(self, msgs: "list[can.Message] | tuple[can.Message, ...]") -> None:
+        """Count, stamp and (once HOLD_TICKS old) write frames in the order they were received.
+
+        The same as one frame at a time; per frame a dict look-up of its kind replaces the
+        ID tests and the release/duration calls, and stamped frames are written in batches."""
+        self.frames += len(msgs)
+        by_id = self.by_id
+        kinds = self._kinds
+        add = self._stamper.add_at
+        channels = self._channels
+        chan_in = chan_out = self     # last channel seen and its trace name (a bus has one)
+        tick_of = _TICK.unpack_from   # Tick: the first 32 bits, little-endian (hsrv.dbc)
+        lockstep = self.lockstep
+        tick = self.tick
+        direct = not lockstep or tick < 0   # real time, or before time starts (INIT announcements)
+        for msg in msgs:
+            ch = msg.channel
+            if ch is not chan_in:
+                chan_in = ch
+                chan_out = channels[ch] if ch in channels else self._channel(ch)
+            msg.channel = chan_out
+            aid = msg.arbitration_id
+            by_id[aid] += 1
+            data = msg.data
+            key = (aid, msg.is_extended_id, len(data), msg.is_fd, msg.bitrate_switch)
+            kind = kinds.get(key) or self._kind(key)
+            if kind[0]:       # SimTick
+                k = tick_of(data)[0]
+                self.tick_mode = data[4] & 0x3
+                if k > tick:
+                    self.tick = tick = k
+                    direct = not lockstep
+                    now = time.monotonic()
+                    if self.first_tick_wall is None:
+                        self.first_tick_wall = now
+                    self.last_tick_wall = now
+                    if not direct:
+                        add(k, msg, kind[2], kind[3])
+                        self._flush(upto_s=(tick - HOLD_TICKS) * 1e-3)
+                        continue
+            if direct:
+                if lockstep:
+                    msg.timestamp = 0.0
+                self._write_many((msg,))
+            elif kind[1]:
+                k = tick_of(data)[0]
+                add(k if k <= tick + MAX_AHEAD_TICKS else tick + MAX_AHEAD_TICKS, msg, kind[2], kind[3])
+            else:
+                add(tick, msg, kind[2], kind[3])
+
+    def _write_each(self, msgs: "list[can.Message] | tuple[can.Message, ...]") -> None:
+        for msg in msgs:
             self.writer.on_message_received(msg)
-            return
-        slot = max(self.tick, 0)
-        if msg.arbitration_id in self._tick_ids and not msg.is_extended_id and len(msg.data) >= 4:
-            slot = min(int.from_bytes(bytes(msg.data[0:4]), "little"), slot + MAX_AHEAD_TICKS)
-        self._stamper.add(slot, msg)
-        if new_tick:
-            self._flush(upto_s=(self.tick - HOLD_TICKS) * 1e-3)
 
     def _flush(self, upto_s: float | None = None) -> None:
         """Write the frames the simulated bus sent before `upto_s` (all with None)."""
-        for msg in self._stamper.flush(upto_s):
-            self.writer.on_message_received(msg)
+        out = self._stamper.flush(upto_s)
+        if out:
+            self._write_many(out)
 
     def stop(self) -> None:
         """Drain what is still queued, then close the file (idempotent)."""
