@@ -51,10 +51,12 @@ class DcMotorBank:
         """(n,) A, winding currents of the last torque computation."""
         return np.array(self._cur, dtype=float)
 
-    def set_duty(self, duty: np.ndarray, enable: bool = True) -> None:
+    def set_duty(self, duty: np.ndarray | list[float], enable: bool = True) -> None:
         """Duty -1..1 per joint (clipped, NaN -> 0); enable=False opens the bridges (coast)."""
-        if isinstance(duty, np.ndarray) and duty.ndim == 1 and duty.dtype.kind == "f":
-            d = duty.tolist()                   # the per-tick path: one conversion, then floats
+        if type(duty) is list and all(type(x) is float for x in duty):
+            d = duty                            # the plant node's per-tick path: decoded floats
+        elif isinstance(duty, np.ndarray) and duty.ndim == 1 and duty.dtype.kind == "f":
+            d = duty.tolist()                   # one conversion, then floats
         else:
             d = np.asarray(duty, dtype=float)
             if d.ndim != 1:

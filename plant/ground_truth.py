@@ -79,14 +79,34 @@ def touched_ground(world, links: list[int]) -> bool:
     return any(li not in world.foot_links for li in links)
 
 
+# measure_flat()'s tuple: index of each quantity (the GroundTruthLog field order, t left out)
+FLAT_ZMP, FLAT_YAW, FLAT_GRF, FLAT_BASE_POS, FLAT_BASE_RPY, FLAT_BASE_VEL, FLAT_FELL = 0, 2, 3, 6, 9, 12, 15
+FLAT_PAD_FORCE, FLAT_LEG_Q, FLAT_UPPER_Q, FLAT_BOARD, FLAT_ANG_VEL, FLAT_LEN = 16, 24, 36, 52, 53, 56
+
+
 def measure(world, t: float, pad_force: np.ndarray, fell: bool, board_angle: float = 0.0) -> GroundTruth:
     """Compute the ground truth at the last World.read() (its contacts and foot states).
+
+    measure_flat()'s numbers as a GroundTruth of numpy arrays.
+    """
+    f = measure_flat(world, np.asarray(pad_force, dtype=float).tolist(), fell, board_angle)
+    return GroundTruth(t=t, zmp_xy=np.array(f[0:2]), yaw_moment=float(f[2]), grf=np.array(f[3:6]),
+                       base_pos=np.array(f[6:9]), base_rpy=np.array(f[9:12]), base_vel=np.array(f[12:15]),
+                       fell=f[15], fsr_force_true=np.array(f[16:24], dtype=float),
+                       leg_q=np.array(f[24:36]), upper_q=np.array(f[36:52]), board_angle=f[52],
+                       base_ang_vel=np.array(f[53:56]))
+
+
+def measure_flat(world, pad_force: list[float], fell: bool, board_angle: float = 0.0) -> tuple:
+    """The ground truth at the last World.read() as one flat tuple of plain floats, FLAT_LEN long:
+    zmp_xy (2), yaw_moment, grf (3), base_pos (3), base_rpy (3), base_vel (3), fell (bool),
+    pad forces (8), leg_q (12), upper_q (16), board_angle, base_ang_vel (3) (GroundTruth's units).
 
     The same quantities as contacts() + feet_frame() and the numpy expressions they suggest, in
     plain float arithmetic: with 4-16 contact points and 3-vectors numpy's per-call overhead was
     most of the cost (~300 us a tick here, as much as the physics step), and a lockstep run logs
-    the ground truth every tick. tests/test_plant_ground_truth.py checks it against that numpy
-    reference.
+    the ground truth every tick; the plant node logs this tuple as it is (no arrays per tick).
+    tests/test_plant_ground_truth.py checks it against that numpy reference.
     """
     c = world.cid
     robot = world.robot
@@ -106,8 +126,9 @@ def measure(world, t: float, pad_force: np.ndarray, fell: bool, board_angle: flo
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
     ox, oy, oz = 0.5 * (pl[0] + pr[0]), 0.5 * (pl[1] + pr[1]), 0.5 * (pl[2] + pr[2])
     gx = gy = gz = 0.0
+    sfz = sxf = syf = 0    # int 0, as sum() starts: the same additions in the same order
     links = []
-    rows = []              # (point x, y in the feet frame, force x, y, z in the feet frame)
+    rows = []              # (point x, y in the feet frame, force x, y in the feet frame)
     for cp in cps:
         nv, f1, l1, f2, l2 = cp[7], cp[10], cp[11], cp[12], cp[13]
         fn = cp[9]
@@ -119,17 +140,19 @@ def measure(world, t: float, pad_force: np.ndarray, fell: bool, board_angle: flo
         gz += fz
         p = cp[6]
         px, py, pz = p[0] - ox, p[1] - oy, p[2] - oz
-        rows.append((px * xx + py * xy + pz * xz, px * yx + py * yy + pz * yz,
-                     fx * xx + fy * xy + fz * xz, fx * yx + fy * yy + fz * yz, fx * zx + fy * zy + fz * zz))
+        qx, qy = px * xx + py * xy + pz * xz, px * yx + py * yy + pz * yz
+        ffz = fx * zx + fy * zy + fz * zz
+        rows.append((qx, qy, fx * xx + fy * xy + fz * xz, fx * yx + fy * yy + fz * yz))
+        sfz += ffz
+        sxf += qx * ffz
+        syf += qy * ffz
         links.append(cp[3])
     zmp_x = zmp_y = math.nan
     yaw = 0.0
-    if rows:
-        sfz = sum(r[4] for r in rows)
-        if sfz > 1e-6:
-            zmp_x = sum(r[0] * r[4] for r in rows) / sfz
-            zmp_y = sum(r[1] * r[4] for r in rows) / sfz
-            yaw = sum((r[0] - zmp_x) * r[3] - (r[1] - zmp_y) * r[2] for r in rows)
+    if rows and sfz > 1e-6:
+        zmp_x = sxf / sfz
+        zmp_y = syf / sfz
+        yaw = sum((r[0] - zmp_x) * r[3] - (r[1] - zmp_y) * r[2] for r in rows)
     pos, orn = pb.getBasePositionAndOrientation(robot, physicsClientId=c)
     m = mq(orn, physicsClientId=c)
     bx, by, bz = world.base_com_local.tolist()
@@ -141,9 +164,6 @@ def measure(world, t: float, pad_force: np.ndarray, fell: bool, board_angle: flo
     rpy = pb.getEulerFromQuaternion(orn, physicsClientId=c)
     fell = (fell or touched_ground(world, links) or base_pos[2] < FALL_HEIGHT
             or max(abs(rpy[0]), abs(rpy[1])) > FALL_TILT)
-    q = world.q
-    return GroundTruth(t=t, zmp_xy=np.array((zmp_x, zmp_y)), yaw_moment=float(yaw), grf=np.array((gx, gy, gz)),
-                       base_pos=np.array(base_pos), base_rpy=np.array(rpy), base_vel=np.array(v_origin),
-                       fell=bool(fell), fsr_force_true=np.array(pad_force, dtype=float),
-                       leg_q=q[:12].copy(), upper_q=q[12:].copy(), board_angle=board_angle,
-                       base_ang_vel=np.array(w))
+    q = world.q_list
+    return (zmp_x, zmp_y, float(yaw), gx, gy, gz, *base_pos, *rpy, *v_origin, bool(fell), *pad_force,
+            *q, float(board_angle), *w)

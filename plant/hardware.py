@@ -21,6 +21,7 @@ API (contract of /work/notes/interfaces.md section 3; additions only, nothing ch
       .read_imu()      -> (gyro (3,) rad/s, accel (3,) m/s^2), torso frame
       .ground_truth()  -> GroundTruth     (plant/ground_truth.py; extra fields board_angle,
                                            base_ang_vel)
+      .ground_truth_flat() -> tuple       the same as measure_flat's plain floats (addition)
       .close()
     Additions: .params (PlantParams: this build's true values), .world, .dc_mode / .servo_mode
     ("run" | "brake" | "coast" / "run" | "hold" | "limp"), .total_mass (kg), .time (s),
@@ -47,7 +48,7 @@ import pybullet as pb
 import hsrv_description
 from plant.dc_motor import BRAKE, COAST, DcMotorBank, Encoder
 from plant.fsr import FsrBoard
-from plant.ground_truth import GroundTruth, contact_links, measure, touched_ground
+from plant.ground_truth import FLAT_FELL, GroundTruth, contact_links, measure, measure_flat, touched_ground
 from plant.imu import Imu
 from plant.params import PlantParams, make_params
 from plant.scenarios import make_scenario
@@ -125,8 +126,9 @@ class PlantHardware:
         self._sample()
 
     # ---- commands -------------------------------------------------------------------------
-    def set_dc_duty(self, duty: np.ndarray, enable: bool = True) -> None:
-        """PWM duty -1..1 for the 12 leg motors (DBC leg order); held until changed."""
+    def set_dc_duty(self, duty: np.ndarray | list[float], enable: bool = True) -> None:
+        """PWM duty -1..1 for the 12 leg motors (DBC leg order, an array or a list of floats);
+        held until changed."""
         self.dc.set_duty(duty, enable)
 
     def set_dc_safe(self, mode: str) -> None:
@@ -199,6 +201,13 @@ class PlantHardware:
                      self.scenario.board_angle(self.world))
         self._fell = gt.fell
         return gt
+
+    def ground_truth_flat(self) -> tuple:
+        """ground_truth()'s numbers as plant.ground_truth.measure_flat's tuple of plain floats
+        (the plant node's per-tick log path: no arrays, no dataclass)."""
+        f = measure_flat(self.world, self.world.pad_force_list, self._fell, self.scenario.board_angle(self.world))
+        self._fell = f[FLAT_FELL]
+        return f
 
     # ---- extras ---------------------------------------------------------------------------
     @property

@@ -35,6 +35,7 @@ import json
 import logging
 import signal
 import threading
+import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,8 +49,10 @@ from bus.codec import Codec
 from plant.rate_monitor import (DC_SAFE_MODES, DC_TRIP_PERIODS, SERVO_SAFE_MODES, SERVO_TRIP_PERIODS,
                                 DcWatchdog, RateMonitor, ServoWatchdog, dc_monitor, saturate16,
                                 servo_monitor)
+from plant.ground_truth import FLAT_BASE_POS, FLAT_BASE_RPY, FLAT_BOARD, FLAT_FELL, FLAT_YAW, FLAT_ZMP
 
 log = logging.getLogger(__name__)
+_new_message = can.Message.__new__
 
 LEG_JOINTS = ("LHipYaw", "LHipRoll", "LHipPitch", "LKneePitch", "LAnklePitch", "LAnkleRoll",
               "RHipYaw", "RHipRoll", "RHipPitch", "RKneePitch", "RAnklePitch", "RAnkleRoll")
@@ -75,9 +78,9 @@ class Hardware(Protocol):
     DT: float
     tick: int
 
-    def set_dc_duty(self, duty: np.ndarray, enable: bool = True) -> None: ...
+    def set_dc_duty(self, duty: np.ndarray | list[float], enable: bool = True) -> None: ...
     def set_dc_safe(self, mode: str) -> None: ...
-    def latch_servo_pulses(self, pulses_us: np.ndarray) -> None: ...
+    def latch_servo_pulses(self, pulses_us: np.ndarray | list[float]) -> None: ...
     def set_servo_safe(self, mode: str) -> None: ...
     def step(self) -> None: ...
     def read_encoders(self) -> np.ndarray: ...
@@ -85,6 +88,7 @@ class Hardware(Protocol):
     def read_imu(self) -> tuple[np.ndarray, np.ndarray]: ...
     def read_feedback(self) -> tuple[list[float], list[int], list[float]]: ...
     def ground_truth(self) -> Any: ...
+    # optional: ground_truth_flat() -> tuple (plant.ground_truth.measure_flat's), used when present
     def close(self) -> None: ...
 
 
@@ -138,6 +142,7 @@ class _Writer:
 
     def __init__(self, codec: Codec, name: str, names: Iterable[str]) -> None:
         self.msg = codec.message(name)
+        self._frame_id = self.msg.frame_id
         self.names = ["Tick", *names]
         sig = {s.name: s for s in self.msg.signals}
         if set(sig) != set(self.names):
@@ -179,12 +184,27 @@ class _Writer:
         return True
 
     def encode(self, tick: int, values: np.ndarray | list[float]) -> can.Message:
-        """The frame for `values` in the writer's signal order (a list, or an array)."""
+        """The frame for `values` in the writer's signal order (a list, or an array).
+
+        The Message is filled slot by slot, as can.Message(..., check=False) would fill it
+        (timestamp 0, no channel, is_rx): its keyword __init__ cost more than the packing."""
         tick &= 0xFFFFFFFF
-        data = (self._pack_fast(tick, values) if self.fast
+        data = (self._pack([tick, *values]) if self.fast
                 else self._pack_cantools(tick, np.asarray(values, dtype=float)))
-        return can.Message(arbitration_id=self.msg.frame_id, is_extended_id=False, is_fd=True,
-                           bitrate_switch=True, data=data, dlc=len(data), check=False)
+        msg = _new_message(can.Message)
+        msg.timestamp = 0.0
+        msg.arbitration_id = self._frame_id
+        msg.is_extended_id = False
+        msg.is_remote_frame = False
+        msg.is_error_frame = False
+        msg.channel = None
+        msg.dlc = len(data)
+        msg.data = bytearray(data)
+        msg.is_fd = True
+        msg.is_rx = True
+        msg.bitrate_switch = True
+        msg.error_state_indicator = False
+        return msg
 
 
 class GroundTruthLog:
@@ -192,11 +212,11 @@ class GroundTruthLog:
 
     Row k is the state at t = k * DT (when feedback k was sampled) and the commands that act
     over [k, k+1]. float32 except t/tick (about 0.4 kB per tick, 25 MB per sim minute).
-    A full ground truth costs a PyBullet contact query, about 0.2-0.4 ms here: in lockstep
-    every tick is logged (the run is just slower); in real time, where that would take a third
-    of the 1 ms period, one row per 10 ticks by default (``--truth-every``), at the ticks of
-    the SimGroundTruth frames (5, 15, 25, ...) so one contact query serves both. The `tick`
-    column says which ticks a log holds.
+    A full ground truth costs a PyBullet contact query and some float arithmetic, about 40-90 us
+    a tick here: in lockstep every tick is logged (the run is just slower); in real time one row
+    per 10 ticks by default (``--truth-every``), at the ticks of the SimGroundTruth frames
+    (5, 15, 25, ...) so one contact query serves both. The `tick` column says which ticks a
+    log holds.
     """
 
     FIELDS: dict[str, tuple[int, type]] = {
@@ -209,27 +229,50 @@ class GroundTruthLog:
         "dc_safe": (1, np.int8), "servo_pulse_us": (16, np.float32), "servo_safe": (1, np.int8),
         "board_angle": (1, np.float32), "base_ang_vel": (3, np.float32),
     }
+    WIDTH = sum(w for w, _dt in FIELDS.values())   # floats in one flat row
     CHUNK = 1024
 
     def __init__(self) -> None:
         self._chunks: list[dict[str, np.ndarray]] = []
-        self._rows: list[tuple] = []
+        self._packed: list[bytes] = []              # the rows not stacked yet, packed float64
+        self._pack = struct.Struct(f"<{self.WIDTH}d").pack
         self.rows = 0
 
     def append(self, row: tuple) -> None:
-        """One row: the FIELDS' values in their order (scalars, or arrays the caller does not
-        modify afterwards). Rows are kept as tuples and stacked into typed arrays CHUNK at a time:
-        one numpy assignment per field and row cost ~30 us a tick, this ~10 us."""
-        self._rows.append(row)
+        """One row: the FIELDS' values in their order (scalars, or arrays/sequences of their
+        width). Copied at once, so the caller may reuse its arrays."""
+        flat: list[float] = []
+        for v, (w, _dt) in zip(row, self.FIELDS.values()):
+            if w == 1:
+                flat.append(float(v))
+            else:
+                flat.extend(np.asarray(v, dtype=float).reshape(-1).tolist())
+        self.append_flat(flat)
+
+    def append_flat(self, values: tuple | list) -> None:
+        """One row as WIDTH plain numbers, the FIELDS flattened in their order (the per-tick path).
+
+        Each value is packed as a float64 and cast to its field's dtype CHUNK rows at a time:
+        the same numbers as a cast of the value itself (the integers and bools here are exact
+        in a float64). One struct pack per tick (~3 us), where per-field numpy work cost
+        10-30 us a tick."""
+        try:
+            self._packed.append(self._pack(*values))
+        except struct.error:
+            raise ValueError(f"a log row has {self.WIDTH} numbers, got {len(values)}") from None
         self.rows += 1
-        if len(self._rows) >= self.CHUNK:
+        if len(self._packed) >= self.CHUNK:
             self._stack()
 
     def _stack(self) -> None:
-        if self._rows:
-            cols = zip(*self._rows)
-            self._chunks.append({k: np.asarray(c, dtype=dt) for (k, (_w, dt)), c in zip(self.FIELDS.items(), cols)})
-            self._rows = []
+        if self._packed:
+            a = np.frombuffer(b"".join(self._packed), dtype="<f8").reshape(len(self._packed), self.WIDTH)
+            chunk, col = {}, 0
+            for k, (w, dt) in self.FIELDS.items():
+                chunk[k] = (a[:, col] if w == 1 else a[:, col:col + w]).astype(dt)
+                col += w
+            self._chunks.append(chunk)
+            self._packed = []
 
     def arrays(self) -> dict[str, np.ndarray]:
         self._stack()
@@ -247,6 +290,17 @@ class GroundTruthLog:
         tmp = path.with_name(path.name + ".part.npz")
         np.savez_compressed(tmp, **arrays)
         tmp.replace(path)
+
+
+def _flat_truth(gt: Any) -> tuple:
+    """A GroundTruth-like object as plant.ground_truth.measure_flat's tuple (for a hardware
+    without ground_truth_flat)."""
+    def floats(v: Any, n: int) -> list[float]:
+        return np.asarray(v, dtype=float).reshape(-1)[:n].tolist()
+    return (*floats(gt.zmp_xy, 2), float(gt.yaw_moment), *floats(gt.grf, 3), *floats(gt.base_pos, 3),
+            *floats(gt.base_rpy, 3), *floats(gt.base_vel, 3), bool(gt.fell), *floats(gt.fsr_force_true, 8),
+            *floats(gt.leg_q, 12), *floats(gt.upper_q, 16), float(getattr(gt, "board_angle", 0.0)),
+            *floats(getattr(gt, "base_ang_vel", (0.0, 0.0, 0.0)), 3))
 
 
 @dataclass
@@ -303,12 +357,14 @@ class PlantNode:
         self._consumed_ids = {self.codec.message(n).frame_id: n for n in CONSUMED}
         self._duty_names = [f"Duty{j}" for j in LEG_JOINTS]
         self._pulse_names = [f"Pulse{j}" for j in UPPER_JOINTS]
-        # the commands as applied (held until replaced)
-        self.duty = np.zeros(12)
+        # the commands as applied (held until replaced), plain lists of floats
+        self.duty: list[float] = [0.0] * 12
         self.enable = True
-        self.pulses = np.full(16, 1500.0)
-        self._dc_pending: tuple[np.ndarray, bool] | None = None
-        self._servo_pending: np.ndarray | None = None
+        self.pulses: list[float] = [1500.0] * 16
+        self._dc_pending: tuple[list[float], bool] | None = None
+        self._servo_pending: list[float] | None = None
+        flat = getattr(hardware, "ground_truth_flat", None)
+        self._truth = flat if callable(flat) else lambda: _flat_truth(hardware.ground_truth())
         self._dc_safe_code = 0
         self._servo_safe_code = 0
         c = self.codec
@@ -366,10 +422,10 @@ class PlantNode:
             self._presence_changed = True
             log.warning("%s is sending again (%s stamped %d at tick %d); waiting for it again",
                         node.upper(), name, stamp, k)
-        if name == "DcMotorCmd":
-            self._dc_pending = (np.array([values[n] for n in self._duty_names]), bool(values["Enable"]))
+        if name == "DcMotorCmd":      # plain lists: the hardware and the log take them as they are
+            self._dc_pending = ([values[n] for n in self._duty_names], bool(values["Enable"]))
         else:
-            self._servo_pending = np.array([values[n] for n in self._pulse_names])
+            self._servo_pending = [values[n] for n in self._pulse_names]
         return name
 
     def _drain(self, k: int) -> None:
@@ -454,17 +510,17 @@ class PlantNode:
             return int(ServoWatchdog.OK)
         return int(ServoWatchdog.TRIPPED_HOLD if self.opt.servo_safe == "hold" else ServoWatchdog.TRIPPED_LIMP)
 
-    def _publish_status(self, k: int, gt: Any, mode: int | None = None) -> None:
+    def _publish_status(self, k: int, gt: tuple | None, mode: int | None = None) -> None:
+        """PlantStatus, and SimGroundTruth from `gt` (a measure_flat tuple) when given."""
         d, s = self.dc.counters, self.servo.counters
         self._send(self._w_status.encode(k, [
             self.mode_code if mode is None else mode, self._dc_state(), self._servo_state(), int(self._fell),
             saturate16(d.missing), saturate16(d.late), saturate16(d.duplicated),
             saturate16(s.missing), saturate16(s.late), saturate16(s.duplicated),
             saturate16(self.malformed), saturate16(self.codec.unknown), saturate16(self.overruns)]))
-        if gt is not None:
-            self._send(self._w_truth.encode(k, [
-                gt.zmp_xy[0], gt.zmp_xy[1], gt.yaw_moment, gt.base_pos[0], gt.base_pos[1], gt.base_pos[2],
-                gt.base_rpy[0], gt.base_rpy[1], gt.base_rpy[2], int(bool(gt.fell))]))
+        if gt is not None:   # zmp x y, yaw moment, base x y z, roll pitch yaw (measure_flat order), fell
+            self._send(self._w_truth.encode(k, [*gt[FLAT_ZMP:FLAT_YAW + 1], *gt[FLAT_BASE_POS:FLAT_BASE_RPY + 3],
+                                                int(bool(gt[FLAT_FELL]))]))
 
     # --- update ----------------------------------------------------------------------------------
 
@@ -491,25 +547,21 @@ class PlantNode:
         self._dc_safe_code = self._dc_state()
         self._servo_safe_code = self._servo_state()
 
-    def _record(self, k: int, gt: Any, sensors: tuple[list, list, list]) -> None:
+    def _record(self, k: int, gt: tuple, sensors: tuple[list, list, list]) -> None:
         if self.log is None:
             return
         enc, fsr, imu = sensors
-        gyro, acc = imu[:3], imu[3:]
-        self.log.append((   # GroundTruthLog.FIELDS order; every array here is a fresh one per tick
-            k, k * self.hw.DT, gt.zmp_xy, gt.yaw_moment, gt.grf, gt.base_pos, gt.base_rpy,
-            np.asarray(gt.base_vel).reshape(-1)[:3], bool(gt.fell), gt.fsr_force_true, gt.leg_q,
-            gt.upper_q, enc, fsr, gyro, acc, self.duty, self.enable, self._dc_safe_code, self.pulses,
-            self._servo_safe_code, getattr(gt, "board_angle", 0.0),
-            getattr(gt, "base_ang_vel", (0.0, 0.0, 0.0))))
+        self.log.append_flat((   # GroundTruthLog.FIELDS order, flat (imu: gyro xyz, accel xyz)
+            k, k * self.hw.DT, *gt[:FLAT_BOARD], *enc, *fsr, *imu, *self.duty, self.enable,
+            self._dc_safe_code, *self.pulses, self._servo_safe_code, *gt[FLAT_BOARD:]))
 
     def _iteration(self, k: int) -> None:
         """Publish feedback k, status, apply the commands for [k, k+1], log, step."""
         sensors = self._publish(k)
         log_row = self.log is not None and k % self._truth_every == STATUS_PHASE % self._truth_every
         need_gt = log_row or k % STATUS_EVERY == STATUS_PHASE
-        gt = self.hw.ground_truth() if need_gt else None
-        if gt is not None and bool(gt.fell) and not self._fell:
+        gt = self._truth() if need_gt else None
+        if gt is not None and gt[FLAT_FELL] and not self._fell:
             self._fell = True
             self.fell_at = k * self.hw.DT
             log.warning("the robot fell at t = %.3f s", self.fell_at)
@@ -558,7 +610,7 @@ class PlantNode:
             self._cpu_s = time.process_time() - cpu0
             try:
                 if k % STATUS_EVERY == STATUS_PHASE:   # only when due: a trace keeps its 10 ms cycle
-                    self._publish_status(k, self.hw.ground_truth(), mode=MODE_STOPPING)
+                    self._publish_status(k, self._truth(), mode=MODE_STOPPING)
                 self._send(self._w_tick.encode(k, [MODE_STOPPING]))
             except Exception as exc:  # noqa: BLE001 - shutting down; the log matters more
                 log.warning("could not send the stopping frames: %s", exc)
