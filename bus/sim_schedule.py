@@ -68,6 +68,14 @@ class ArbitrationStamper:
             t = free
             if not ready and times[0] > t:
                 t = times[0]
+            if t >= upto:
+                for e in ready:               # released but not started: back to wait for later frames
+                    group = groups.get(e[4])
+                    if group is None:
+                        group = groups[e[4]] = []
+                        push(times, e[4])
+                    group.append(e)
+                break
             while times and times[0] <= t:
                 group = groups.pop(pop(times))
                 if ready:
@@ -76,14 +84,6 @@ class ArbitrationStamper:
                 else:
                     ready = group
                     heapq.heapify(ready)
-            if t >= upto:
-                for e in ready:               # not started yet: back to wait for later frames
-                    group = groups.get(e[4])
-                    if group is None:
-                        group = groups[e[4]] = []
-                        push(times, e[4])
-                    group.append(e)
-                break
             # send released frames by priority until the next release or upto_s (no new
             # competitor can join before then)
             until = times[0] if times and times[0] < upto else upto

@@ -27,6 +27,8 @@ from tools.run_scenarios import RunScenario
 
 log = logging.getLogger(__name__)
 
+PROGRESS_REFRESH_S = 0.5   # progress bar redraw period (s): 2 Hz, enough for a sim-seconds counter
+
 
 @dataclass
 class RunOptions:
@@ -175,7 +177,11 @@ class Job:
                            f"{self.opt.startup_timeout_s:.0f} s; see their logs in {self.opt.out}")
 
     def _watch(self, rec: TraceRecorder) -> None:
-        """Show progress in sim time until the plant exits."""
+        """Show progress in sim time until the plant exits.
+
+        The bar is redrawn here every PROGRESS_REFRESH_S, not by rich's own 10 Hz refresh thread:
+        a redraw costs this process 2-3 ms of CPU in a terminal, taken from the plant and the
+        firmware on a 2-core machine (yaw run in a pty: 23 us per tick at 10 Hz, 9 at 2 Hz)."""
         plant = self.procs["plant"]
         progress = None
         task = None
@@ -183,9 +189,11 @@ class Job:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
             progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
                                 TextColumn("{task.fields[sim]:>6.2f} / {task.total:.1f} s sim"),
-                                TextColumn("{task.fields[rtf]}"), TimeElapsedColumn(), transient=False)
+                                TextColumn("{task.fields[rtf]}"), TimeElapsedColumn(), transient=False,
+                                auto_refresh=False)
             progress.start()
             task = progress.add_task(self.opt.scenario.name, total=self.duration, sim=0.0, rtf="")
+        next_draw = 0.0
         try:
             while plant.poll() is None:
                 for name in ("pc104", "atmega"):
@@ -193,12 +201,13 @@ class Job:
                     if p.poll() is not None and p.returncode != 0:
                         log.warning("%s exited early with code %s", name, p.returncode)
                 time.sleep(0.1)
-                if progress is not None and task is not None:
+                if progress is not None and task is not None and time.monotonic() >= next_draw:
+                    next_draw = time.monotonic() + PROGRESS_REFRESH_S
                     sim = max(rec.tick, 0) * 1e-3
                     rtf = ""
                     if rec.first_tick_wall and rec.last_tick_wall and rec.last_tick_wall > rec.first_tick_wall:
                         rtf = f"{sim / (rec.last_tick_wall - rec.first_tick_wall):.1f}x real time"
-                    progress.update(task, completed=min(sim, self.duration), sim=sim, rtf=rtf)
+                    progress.update(task, completed=min(sim, self.duration), sim=sim, rtf=rtf, refresh=True)
         finally:
             if progress is not None:
                 progress.stop()
