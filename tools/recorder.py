@@ -7,9 +7,9 @@ tick k are stamped by bus.sim_schedule's model of the real bus: the plant releas
 the start of the tick, the PC104 its answers at PC104_PHASE_S, the Atmega at ATMEGA_PHASE_S (a
 nominal compute time after their inputs), and CAN arbitration (lowest ID first, worst-case frame
 times) orders them. The embedded bus delivers each sender's frames in order but gives no order
-across senders (a sender can be preempted between its peers), so frames are held for
-HOLD_TICKS ticks, then written; the trace is the same
-from run to run. Frames without a Tick signal belong to the newest tick. In real time frames keep
+across senders (a sender can be preempted between its peers), so frames are held until the
+plant is HOLD_TICKS ticks further (checked once per batch of frames read), then written; the
+trace is the same from run to run. Frames without a Tick signal belong to the newest tick. In real time frames keep
 their receive timestamps (wall clock) and are written at once.
 """
 from __future__ import annotations
@@ -145,10 +145,14 @@ class TraceRecorder:
         return kind
 
     def on_frames(self, msgs: "list[can.Message] | tuple[can.Message, ...]") -> None:
-        """Count, stamp and (once HOLD_TICKS old) write frames in the order they were received.
+        """Count and stamp frames in the order they were received; then write those HOLD_TICKS
+        older than the newest SimTick.
 
-        The same as one frame at a time; per frame a dict look-up of its kind replaces the
-        ID tests and the release/duration calls, and stamped frames are written in batches."""
+        Per frame a dict look-up of its kind replaces the ID tests and the release/duration
+        calls; the flush (arbitration and writing) runs once per call, not once per new tick: the
+        same trace whenever every frame arrives within HOLD_TICKS ticks (the model's output does
+        not depend on where it is cut, only on which frames it has); a loaded lockstep run reads
+        up to ~100 ticks' frames per batch."""
         self.frames += len(msgs)
         by_id = self.by_id
         kinds = self._kinds
@@ -159,6 +163,7 @@ class TraceRecorder:
         lockstep = self.lockstep
         tick = self.tick
         direct = not lockstep or tick < 0   # real time, or before time starts (INIT announcements)
+        flush_to = None
         for msg in msgs:
             ch = msg.channel
             if ch is not chan_in:
@@ -182,7 +187,7 @@ class TraceRecorder:
                     self.last_tick_wall = now
                     if not direct:
                         add(k, msg, kind[2], kind[3])
-                        self._flush(upto_s=(tick - HOLD_TICKS) * 1e-3)
+                        flush_to = tick
                         continue
             if direct:
                 if lockstep:
@@ -193,6 +198,8 @@ class TraceRecorder:
                 add(k if k <= tick + MAX_AHEAD_TICKS else tick + MAX_AHEAD_TICKS, msg, kind[2], kind[3])
             else:
                 add(tick, msg, kind[2], kind[3])
+        if flush_to is not None:
+            self._flush(upto_s=(flush_to - HOLD_TICKS) * 1e-3)
 
     def _write_each(self, msgs: "list[can.Message] | tuple[can.Message, ...]") -> None:
         for msg in msgs:
