@@ -141,27 +141,71 @@ class FastMessageCodec:
     def decode(self, data: bytes) -> dict[str, float]:
         return self.decode_checked(data)[0]
 
-    def clipped_packer(self, order: list[str]) -> Callable[[list[float]], bytes]:
+    def clipped_packer(self, order: list[str], positional: bool = False) -> Callable[..., bytes]:
         """A generated ``pack(values) -> bytes`` for a sender of sampled data (the plant's sensors).
 
-        ``values`` are the signals in ``order`` (every signal once). Unlike ``encode`` a value
-        outside its DBC range saturates at the limit, and NaN reads the minimum (a sensor that
-        blew up), instead of raising: a sensor's reading is clipped, not refused. Straight-line
-        code per signal, as ``encode``: about 3x faster than a loop over the signals."""
+        ``values`` are the signals in ``order`` (every signal once); with ``positional`` the
+        packer takes them as separate arguments instead, ``pack(*values)`` (no list to build
+        and index: the plant node's per-tick path). Unlike ``encode`` a value outside its DBC
+        range saturates at the limit, and NaN reads the minimum (a sensor that blew up),
+        instead of raising: a sensor's reading is clipped, not refused. Straight-line code per
+        signal, as ``encode``: about 3x faster than a loop over the signals. Where the clipped
+        range cannot leave the signal's raw range (every signal of hsrv.dbc) the raw value is
+        packed without a mask, signed fields by a signed struct code (the same bytes)."""
         sig = {s.name: s for s in self.message.signals}
         if sorted(order) != sorted(sig):
             raise ValueError(f"{self.message.name}: packer order {order} does not match the DBC {sorted(sig)}")
-        lines = ["def pack(v):"]
+        arg = [f"a{i}" for i in range(len(order))] if positional else [f"v[{i}]" for i in range(len(order))]
+        lines = [f"def pack({', '.join(arg) if positional else 'v'}):"]
+        fits: dict[str, bool] = {}
         for i, name in enumerate(order):
             s = sig[name]
             lo, hi = (float(v) for v in _physical_range(s))
-            lines.append(f"    x = v[{i}]")
-            lines.append(f"    if not x >= {lo!r}: x = {lo!r}")
-            lines.append(f"    elif x > {hi!r}: x = {hi!r}")
-            lines.append(f"    r{i} = {'round(x)' if _is_identity(s) else _raw_expr(s, 'x')}")
-        lines += self._pack_lines({name: f"r{i}" for i, name in enumerate(order)})
+            x = arg[i] if positional else "x"
+            if not positional:
+                lines.append(f"    x = {arg[i]}")
+            lines.append(f"    if not {x} >= {lo!r}: {x} = {lo!r}")
+            lines.append(f"    elif {x} > {hi!r}: {x} = {hi!r}")
+            if _is_identity(s):
+                raw = f"round({x})"
+                ends = (round(lo), round(hi))
+            elif float(s.offset) == 0.0:     # x - 0.0 is x (also -0.0): the same raw value
+                raw = f"round({x} / {float(s.scale)!r})"
+                ends = (round(lo / float(s.scale)), round(hi / float(s.scale)))
+            else:
+                raw = _raw_expr(s, x)
+                ends = (round((lo - float(s.offset)) / float(s.scale)), round((hi - float(s.offset)) / float(s.scale)))
+            rlo, rhi = _raw_range(s)
+            fits[name] = rlo <= min(ends) and max(ends) <= rhi   # round and /scale are monotonic
+            lines.append(f"    r{i} = {raw}")
+        lines += self._clipped_pack_lines({name: f"r{i}" for i, name in enumerate(order)}, fits)
         ns = self._exec("\n".join(lines))
         return ns["pack"]
+
+    def _clipped_pack_lines(self, raw: dict[str, str], fits: dict[str, bool]) -> list[str]:
+        """_pack_lines for raw values known to lie in their signal's raw range where `fits`."""
+        if self._aligned:
+            codes, args = ["<"], []
+            for n in self._fill:
+                if n is None:
+                    codes.append("B")
+                    args.append("255")
+                    continue
+                s = next(x for x in self._sigs if x.name == n)
+                c = _FORMATS[s.length]
+                if fits[n]:
+                    codes.append(c.lower() if s.is_signed else c)
+                    args.append(raw[n])
+                else:
+                    codes.append(c)
+                    args.append(f"{raw[n]} & {(1 << s.length) - 1}")
+            self._env["_pack_clipped"] = struct.Struct("".join(codes)).pack
+            return [f"    return _pack_clipped({', '.join(args)})"]
+        terms = [str(self._pad)]
+        for s in self._sigs:
+            r = raw[s.name] if fits[s.name] and not s.is_signed else f"({raw[s.name]} & {(1 << s.length) - 1})"
+            terms.append(f"({r} << {s.start})" if s.start else r)
+        return [f"    return ({' | '.join(terms)}).to_bytes({self.length}, 'little')"]
 
 
 def _qualifies(message: Message) -> bool:

@@ -127,7 +127,8 @@ def measure_flat(world, pad_force: list[float], fell: bool, board_angle: float =
     ox, oy, oz = 0.5 * (pl[0] + pr[0]), 0.5 * (pl[1] + pr[1]), 0.5 * (pl[2] + pr[2])
     gx = gy = gz = 0.0
     sfz = sxf = syf = 0    # int 0, as sum() starts: the same additions in the same order
-    links = []
+    feet = world.foot_links
+    touched = False        # touched_ground(): a link other than the feet is in contact
     rows = []              # (point x, y in the feet frame, force x, y in the feet frame)
     for cp in cps:
         nv, f1, l1, f2, l2 = cp[7], cp[10], cp[11], cp[12], cp[13]
@@ -146,7 +147,8 @@ def measure_flat(world, pad_force: list[float], fell: bool, board_angle: float =
         sfz += ffz
         sxf += qx * ffz
         syf += qy * ffz
-        links.append(cp[3])
+        if cp[3] not in feet:
+            touched = True
     zmp_x = zmp_y = math.nan
     yaw = 0.0
     if rows and sfz > 1e-6:
@@ -162,7 +164,7 @@ def measure_flat(world, pad_force: list[float], fell: bool, board_angle: float =
     # velocity of the origin: v + w x (-R c)
     v_origin = (v[0] - (w[1] * rz - w[2] * ry), v[1] - (w[2] * rx - w[0] * rz), v[2] - (w[0] * ry - w[1] * rx))
     rpy = pb.getEulerFromQuaternion(orn, physicsClientId=c)
-    fell = (fell or touched_ground(world, links) or base_pos[2] < FALL_HEIGHT
+    fell = (fell or touched or base_pos[2] < FALL_HEIGHT
             or max(abs(rpy[0]), abs(rpy[1])) > FALL_TILT)
     q = world.q_list
     return (zmp_x, zmp_y, float(yaw), gx, gy, gz, *base_pos, *rpy, *v_origin, bool(fell), *pad_force,

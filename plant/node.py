@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import logging
+import operator
 import signal
 import threading
 import struct
@@ -53,6 +54,7 @@ from plant.ground_truth import FLAT_BASE_POS, FLAT_BASE_RPY, FLAT_BOARD, FLAT_FE
 
 log = logging.getLogger(__name__)
 _new_message = can.Message.__new__
+_DC_OK, _SERVO_OK = int(DcWatchdog.OK), int(ServoWatchdog.OK)
 
 LEG_JOINTS = ("LHipYaw", "LHipRoll", "LHipPitch", "LKneePitch", "LAnklePitch", "LAnkleRoll",
               "RHipYaw", "RHipRoll", "RHipPitch", "RKneePitch", "RAnklePitch", "RAnkleRoll")
@@ -153,7 +155,7 @@ class _Writer:
         self.scale = np.array([s.scale for s in sigs], dtype=float)
         self.offset = np.array([s.offset for s in sigs], dtype=float)
         fc = codec.fast_codec(name)
-        self._pack = fc.clipped_packer(self.names) if fc is not None else None
+        self._pack = fc.clipped_packer(self.names, positional=True) if fc is not None else None
         self.fast = self._pack is not None
         if self.fast and not self._matches_cantools():
             log.warning("%s: fast encoder differs from cantools; using cantools", name)
@@ -167,7 +169,7 @@ class _Writer:
 
     def _pack_fast(self, tick: int, values: np.ndarray | list[float]) -> bytes:
         assert self._pack is not None
-        return self._pack([tick, *values])
+        return self._pack(tick, *values)
 
     def _matches_cantools(self) -> bool:
         rng = np.random.default_rng(1)
@@ -189,7 +191,7 @@ class _Writer:
         The Message is filled slot by slot, as can.Message(..., check=False) would fill it
         (timestamp 0, no channel, is_rx): its keyword __init__ cost more than the packing."""
         tick &= 0xFFFFFFFF
-        data = (self._pack([tick, *values]) if self.fast
+        data = (self._pack(tick, *values) if self.fast
                 else self._pack_cantools(tick, np.asarray(values, dtype=float)))
         msg = _new_message(can.Message)
         msg.timestamp = 0.0
@@ -357,6 +359,14 @@ class PlantNode:
         self._consumed_ids = {self.codec.message(n).frame_id: n for n in CONSUMED}
         self._duty_names = [f"Duty{j}" for j in LEG_JOINTS]
         self._pulse_names = [f"Pulse{j}" for j in UPPER_JOINTS]
+        self._get_duty = operator.itemgetter(*self._duty_names)
+        self._get_pulses = operator.itemgetter(*self._pulse_names)
+        # the consumed messages' generated decoders: name -> (decode_checked, payload length)
+        self._fast_rx: dict[str, tuple[Any, int]] = {}
+        for n in CONSUMED:
+            fc = self.codec.fast_codec(n)
+            if fc is not None and not self.codec.message(n).is_extended_frame:
+                self._fast_rx[n] = (fc.decode_checked, self.codec.message(n).length)
         # the commands as applied (held until replaced), plain lists of floats
         self.duty: list[float] = [0.0] * 12
         self.enable = True
@@ -367,6 +377,9 @@ class PlantNode:
         self._truth = flat if callable(flat) else lambda: _flat_truth(hardware.ground_truth())
         self._dc_safe_code = 0
         self._servo_safe_code = 0
+        self._dc_tripped_code = int(DcWatchdog.TRIPPED_BRAKE if options.dc_safe == "brake" else DcWatchdog.TRIPPED_COAST)
+        self._servo_tripped_code = int(ServoWatchdog.TRIPPED_HOLD if options.servo_safe == "hold"
+                                       else ServoWatchdog.TRIPPED_LIMP)
         c = self.codec
         self._w_tick = _Writer(c, "SimTick", ["Mode"])
         self._w_enc = _Writer(c, "EncoderFeedback", [f"Pos{j}" for j in LEG_JOINTS])
@@ -404,17 +417,28 @@ class PlantNode:
             if self.codec.lookup(frame) is None:
                 self.codec.decode(frame)        # counts it as unknown (and logs, rate-limited)
             return None                          # other nodes' traffic: not ours to judge
-        decoded = self.codec.decode(frame)
-        if decoded is None:
-            return None                          # malformed: counted by the codec, ignored
-        _, values = decoded
+        values = None
+        fast = self._fast_rx.get(name)
+        if fast is not None and not (frame.is_error_frame or frame.is_remote_frame):
+            decode, length = fast               # codec.decode's result and count, without its dispatch
+            data = frame.data
+            if len(data) == length:
+                v, bad = decode(bytes(data))
+                if bad is None:
+                    self.codec.decoded += 1
+                    values = v
+        if values is None:
+            decoded = self.codec.decode(frame)   # anything unusual: the codec counts what is wrong
+            if decoded is None:
+                return None                      # malformed: counted by the codec, ignored
+            values = decoded[1]
         mon = self._monitor[name]
-        node = self._node_of[name]
         stamp = int(values["Tick"])
         if k == 1 and stamp == 0 and mon.last_stamp == 0:
             return None                          # an answer to a startup re-announcement of tick 0
         if not mon.offer(stamp, k):
             return None
+        node = self._node_of[name]
         p = self.presence.get(node)
         if p is not None and not p.present:
             p.present = True
@@ -423,9 +447,9 @@ class PlantNode:
             log.warning("%s is sending again (%s stamped %d at tick %d); waiting for it again",
                         node.upper(), name, stamp, k)
         if name == "DcMotorCmd":      # plain lists: the hardware and the log take them as they are
-            self._dc_pending = ([values[n] for n in self._duty_names], bool(values["Enable"]))
+            self._dc_pending = (list(self._get_duty(values)), bool(values["Enable"]))
         else:
-            self._servo_pending = [values[n] for n in self._pulse_names]
+            self._servo_pending = list(self._get_pulses(values))
         return name
 
     def _drain(self, k: int) -> None:
@@ -501,14 +525,10 @@ class PlantNode:
         return enc, fsr, imu
 
     def _dc_state(self) -> int:
-        if not self.dc.tripped:
-            return int(DcWatchdog.OK)
-        return int(DcWatchdog.TRIPPED_BRAKE if self.opt.dc_safe == "brake" else DcWatchdog.TRIPPED_COAST)
+        return self._dc_tripped_code if self.dc.tripped else _DC_OK
 
     def _servo_state(self) -> int:
-        if not self.servo.tripped:
-            return int(ServoWatchdog.OK)
-        return int(ServoWatchdog.TRIPPED_HOLD if self.opt.servo_safe == "hold" else ServoWatchdog.TRIPPED_LIMP)
+        return self._servo_tripped_code if self.servo.tripped else _SERVO_OK
 
     def _publish_status(self, k: int, gt: tuple | None, mode: int | None = None) -> None:
         """PlantStatus, and SimGroundTruth from `gt` (a measure_flat tuple) when given."""
@@ -526,8 +546,9 @@ class PlantNode:
 
     def _apply(self, k: int) -> None:
         """Rates, watchdogs, then the commands for this step onto the hardware."""
-        for mon in (self.dc, self.servo):
-            mon.end_of_period(k)
+        dc, servo = self.dc, self.servo
+        dc.end_of_period(k)
+        servo.end_of_period(k)
         if self._dc_pending is not None:
             self.duty, self.enable = self._dc_pending
             self._dc_pending = None
@@ -536,16 +557,16 @@ class PlantNode:
             self.pulses = self._servo_pending
             self._servo_pending = None
             self.hw.latch_servo_pulses(self.pulses)
-        if self.dc.take_transition() == "tripped":
+        if dc.take_transition() == "tripped":
             self.hw.set_dc_safe(self.opt.dc_safe)
             log.warning("DC watchdog tripped at tick %d (%d missing 1 ms periods): motors %s",
-                        k, self.dc.trip_after, self.opt.dc_safe)
-        if self.servo.take_transition() == "tripped":
+                        k, dc.trip_after, self.opt.dc_safe)
+        if servo.take_transition() == "tripped":
             self.hw.set_servo_safe(self.opt.servo_safe)
             log.warning("servo watchdog tripped at tick %d (%d missing 20 ms periods): servos %s",
-                        k, self.servo.trip_after, self.opt.servo_safe)
-        self._dc_safe_code = self._dc_state()
-        self._servo_safe_code = self._servo_state()
+                        k, servo.trip_after, self.opt.servo_safe)
+        self._dc_safe_code = self._dc_tripped_code if dc.tripped else _DC_OK
+        self._servo_safe_code = self._servo_tripped_code if servo.tripped else _SERVO_OK
 
     def _record(self, k: int, gt: tuple, sensors: tuple[list, list, list]) -> None:
         if self.log is None:
