@@ -31,6 +31,7 @@ readings, the commands applied) and written as .npz at the end, also on Ctrl-C/S
 """
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import operator
@@ -341,6 +342,7 @@ class PlantNode:
         self._monitor = {"DcMotorCmd": self.dc, "ServoPulse": self.servo}
         self._node_of = {"DcMotorCmd": "pc104", "ServoPulse": "atmega"}
         self.presence = {n: _Presence() for n in options.await_nodes}
+        self._awaited = [(n, p, self._monitor[OWES[n]]) for n, p in self.presence.items()]
         self._stop = threading.Event()
         self.stopped_by = "duration"
         self.overruns = 0
@@ -461,14 +463,7 @@ class PlantNode:
 
     def _owed(self, k: int) -> list[str]:
         """Present awaited nodes that owe a frame at lockstep iteration k and have not sent it."""
-        out = []
-        for node, p in self.presence.items():
-            if not p.present:
-                continue
-            mon = self._monitor[OWES[node]]
-            if mon.is_due(k) and not mon.has_due(k):
-                out.append(node)
-        return out
+        return [node for node, p, mon in self._awaited if p.present and mon.is_due(k) and not mon.has_due(k)]
 
     def _wait_lockstep(self, k: int) -> int:
         """Block until every present awaited node sent its frame for k-1, or the timeout; wall ns waited."""
@@ -616,6 +611,9 @@ class PlantNode:
             self.dc.arm()          # owed from iteration 1 on
         if self.lockstep and "atmega" in self.presence:
             self.servo.arm()
+        # everything built so far lives for the whole run: out of the collector's way, so that a
+        # full collection (tens of ms here, about 5 us a tick on average) does not walk it again
+        gc.freeze()
         wall0 = time.monotonic_ns()
         cpu0 = time.process_time()
         k = int(self.hw.tick)
@@ -636,6 +634,7 @@ class PlantNode:
             except Exception as exc:  # noqa: BLE001 - shutting down; the log matters more
                 log.warning("could not send the stopping frames: %s", exc)
             disable_realtime()
+            gc.unfreeze()
             summary = self.summary()
             if self.log is not None and self.opt.log_path is not None:
                 self.log.save(Path(self.opt.log_path), {**self.meta, "summary": summary})
