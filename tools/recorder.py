@@ -37,7 +37,7 @@ ATMEGA_PHASE_S = 620e-6   # after the UpperBodyTarget it answers
 SENDER_PHASE_S = {"PLANT": 0.0, "PC104": PC104_PHASE_S, "ATMEGA": ATMEGA_PHASE_S}
 HOLD_TICKS = 50           # frames are written once the plant is this many ticks further
 MAX_AHEAD_TICKS = 1000    # a Tick further ahead of the plant's than this is garbage: use the plant's
-LOCKSTEP_BATCH_S = 0.002  # lockstep: drain the queue, then let frames pile up this long (see _loop)
+LOCKSTEP_BATCH_S = 0.005  # lockstep: drain the queue, then let frames pile up this long (see _loop)
 
 
 class TraceRecorder:
@@ -95,8 +95,11 @@ class TraceRecorder:
         read, so the thread reads in batches: everything queued, then a `batch_s` nap (the bus
         queues thousands of frames per receiver). One wake-up per batch instead of one per frame
         leaves the CPU to the plant and the firmware on a 2-core machine, and a batch is stamped
-        and written in one go (on_frames). From tick 1 on (see below). Real time: every frame at
-        once (its receive timestamp is the trace's)."""
+        and written in one go (on_frames). The nap: 5 ms cost 10 % less CPU than 2 ms
+        (benchmarks/recorder_speed.py bus mode, 3x real time: 73 -> 66 us per tick) and queues
+        ~80 frames at 3x real time, far below what a sender's pair holds (~2700 frames). From
+        tick 1 on (see below). Real time: every frame at once (its receive timestamp is the
+        trace's)."""
         recv = self.bus.recv
         cpu0 = time.thread_time()
         try:
