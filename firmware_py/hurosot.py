@@ -127,7 +127,9 @@ class HuroSotController:
         # swing) 2700 -> 2040 kg cm^2/s^2. Standing plans have zero joint speeds: no change.
         self._qd_plan = np.gradient(self.plan.leg_q, self.plan.dt, axis=0) if options.velocity_ff else None
         self._b_ff = self.pid.kd + motor.gear ** 2 * motor.efficiency * motor.kt * motor.ke / motor.resistance
-        self._ff_vel = None if self._qd_plan is None else self._b_ff * self._qd_plan   # (N, 12) N m per plan row
+        # the run phase's whole feedforward per plan row, (N, 12) N m: b_ff qd (+ the plan's tau_ff)
+        self._ff_run = None if self._qd_plan is None else (
+            self._b_ff * self._qd_plan + (0.0 if self.plan.tau_ff is None else self.plan.tau_ff))
         pend_x = hip_pendulum(m, self.plan.leg_q[0]) if options.pivot == "hip" else m.upper_body_pendulum("pitch")
         self.comp_x = AxisCompensator(pend_x, CompensatorConfig.for_motion(
             options.motion, theta_max_rad=options.comp_theta_max_rad))
@@ -210,13 +212,12 @@ class HuroSotController:
         upper[WAIST_ROLL] += dy
         self.upper = upper
         tau_ff = None                      # the plan's quasi-static torques, faded in with the ramp
-        if plan.tau_ff is not None:
+        if self._ff_run is not None and phase == "run":
+            tau_ff = self._ff_run[i].tolist()
+        elif plan.tau_ff is not None:
             tau_ff = plan.tau_ff[i].tolist()
             if phase == "ramp":
                 tau_ff = [t * ramp_a for t in tau_ff]
-        if self._ff_vel is not None and phase == "run":
-            ffv = self._ff_vel[i].tolist()
-            tau_ff = [v + 0.0 for v in ffv] if tau_ff is None else [v + t for v, t in zip(ffv, tau_ff)]
         duty = self.pid.update_list(q_des, s.leg_q.tolist(), tau_ff)
         meas = (zx, zy)                    # nan, nan when not valid
         yaw = float(plan.yaw_moment[i]) if phase == "run" else 0.0

@@ -48,8 +48,11 @@ class StopFlag:
 class ComputeTimer:
     """Compute time of a periodic task, for the p99 in status frames and the summary."""
 
-    def __init__(self, window: int = 1000) -> None:
+    def __init__(self, window: int = 1000, cpu_at_each_stop: bool = True) -> None:
+        """cpu_at_each_stop=False: the loop's end is marked by mark_end() instead of every
+        stop() (process_time() is a system call here, ~1.4 us)."""
         self._buf = np.zeros(window)
+        self._cpu_each = cpu_at_each_stop
         self._n = 0
         self._all: list[float] = []
         self._t0 = 0.0
@@ -63,11 +66,17 @@ class ComputeTimer:
 
     def stop(self) -> float:
         dt = time.perf_counter() - self._t0
-        self._cpu1 = time.process_time()
+        if self._cpu_each:
+            self._cpu1 = time.process_time()
         self._buf[self._n % len(self._buf)] = dt
         self._n += 1
         self._all.append(dt)
         return dt
+
+    def mark_end(self) -> None:
+        """The end of the loop, for loop_cpu_s (when stop() does not record it)."""
+        if self._cpu0 is not None:
+            self._cpu1 = time.process_time()
 
     def p99_us(self) -> float:
         """np.percentile(window, 99) (linear method) from a partition: the status frame wants it

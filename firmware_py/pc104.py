@@ -19,6 +19,7 @@ not this node, is what protects the hardware when the PC104 itself dies).
 """
 from __future__ import annotations
 
+import gc
 import logging
 import operator
 import time
@@ -62,7 +63,7 @@ class Pc104Node:
         self.lockstep_priority = lockstep_priority   # SCHED_FIFO while time runs in lockstep; 0: off
         self.runlog = RunLog(log_path)
         self.summary_path = summary_path
-        self.timer = ComputeTimer()
+        self.timer = ComputeTimer(cpu_at_each_stop=False)   # loop end marked by _run_lockstep
         self._pos = [n for n in signal_names(self.codec, "EncoderFeedback", "Pos")]
         self._fsr = [n for n in signal_names(self.codec, "FsrFeedback", "Fsr")]
         self._duty = [n for n in signal_names(self.codec, "DcMotorCmd", "Duty")]
@@ -96,7 +97,7 @@ class Pc104Node:
             name, decode, length = fast
             data = frame.data
             if len(data) == length:
-                values, bad = decode(bytes(data))
+                values, bad = decode(data)
                 if bad is None:
                     self.codec.decoded += 1
                     return name, values
@@ -200,6 +201,11 @@ class Pc104Node:
     def run(self) -> dict[str, Any]:
         """Run until stopped (signal, plant gone); returns and writes the summary."""
         self.stop.install()
+        # what is built by now (model, plan, DBC: ~10^5 objects) lives as long as the process: out
+        # of the collector's sight, so its full collections do not rescan it while time runs
+        # (replayed tilt-board: ~10 us per tick less, as with the collector off)
+        gc.collect()
+        gc.freeze()
         try:
             self._run_lockstep()   # both modes: the task is released by SimTick (see module doc)
         finally:
@@ -234,6 +240,7 @@ class Pc104Node:
         try:
             self._follow_ticks(clock, frame)
         finally:
+            self.timer.mark_end()
             if fifo:
                 disable_realtime()
 
@@ -316,6 +323,6 @@ def _clip_to_limits(limits: list[tuple[str, float | None, float | None]],
 
 def _clip_list(values: Any, limit: float) -> list[float]:
     """np.clip(values, -limit, limit).tolist() for a short vector, in python (nan passes through)."""
-    vals = values.tolist() if isinstance(values, np.ndarray) else values
+    vals = np.asarray(values, dtype=float).tolist() if isinstance(values, np.ndarray) else values
     lo = -limit
-    return [float(lo if v < lo else (limit if v > limit else v)) for v in vals]
+    return [lo if v < lo else (limit if v > limit else v) for v in vals]
