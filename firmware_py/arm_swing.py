@@ -22,8 +22,9 @@ from firmware_py.model import ArmParams, RobotModel
 class ArmSwing:
     """Result: dx (N,) right-arm COM displacement (m), ddx (N,) its acceleration (m/s^2),
     pitch_R / pitch_L (N,) shoulder pitch offsets (rad, URDF sign); scale < 1 when the swing eq. 5
-    asks for more than the arm can reach (then the whole swing is scaled down to REACH of it,
-    which cancels that fraction of T_z0 instead of clipping into acceleration spikes)."""
+    asks for more than the arm can reach (REACH) or its servo can follow (RATE_FRACTION): then the
+    whole swing is scaled down, which cancels that fraction of T_z0 instead of clipping into
+    acceleration spikes."""
 
     dx: np.ndarray
     ddx: np.ndarray
@@ -35,6 +36,16 @@ class ArmSwing:
 
 REACH: float = 0.9
 """Largest arm COM displacement used, as a fraction of the shoulder -> arm COM distance."""
+
+RATE_FRACTION: float = 0.75
+"""Fastest shoulder pitch rate used, as a fraction of the servo's no-load speed. An RC servo's
+torque falls along its torque-speed line (0.6 N m at rest, 0 at 6.5 rad/s here), and a swinging
+arm needs torque for its own acceleration and weight: at the Table 1 gait's unscaled 5.6 rad/s
+(0.86 of no-load) it ran at its speed limit, fell ~0.15 rad behind, then stopped harder than the
+plan, and that unplanned deceleration was the largest ground yaw moment left (-1032 of -1228
+kg cm^2/s^2, 20 ms mean, in-process, seed 0). Yaw scenario, plant-measured 20 ms-mean peak with
+/ without arm swing, seeds 0, 1, 2: 1228 / 2801, 1198 / 2894, 1260 / 2686 (REACH only, 0.86)
+-> 1022, 1141, 1023 (rate-limited at about this fraction): ratio 0.44 -> 0.38 on average."""
 
 
 def arm_displacement(tz0: np.ndarray, dt: float, m_a: float, delta_y: float,
@@ -69,11 +80,20 @@ def arm_displacement(tz0: np.ndarray, dt: float, m_a: float, delta_y: float,
 
 
 def arm_swing_for(model: RobotModel, tz0: np.ndarray, dt: float, corner_rad_s: float = 1.0) -> ArmSwing:
-    """Shoulder pitch trajectories from the model's arm parameters for a planned T_z0 (N m)."""
+    """Shoulder pitch trajectories from the model's arm parameters for a planned T_z0 (N m),
+    scaled to stay within REACH and RATE_FRACTION of the shoulder servos' speed (datasheet)."""
     arm = model.arm_params()
     dx, ddx = arm_displacement(tz0, dt, arm.m_a, arm.delta_y, corner_rad_s)
     peak_ratio = float(np.max(np.abs(dx))) / arm.l_arm if dx.size else 0.0
     scale = min(1.0, REACH / peak_ratio) if peak_ratio > 0 else 1.0
+    servos = model.hardware["rc_servos"]
+    max_rate = RATE_FRACTION * min(float(servos[n]["speed_rad_s"]) for n in ("LShoulderPitch", "RShoulderPitch"))
+    for _ in range(3):       # the pitch rate is not linear in the scale (arcsin): a few rounds
+        pitch = np.arcsin(np.clip(dx * scale / arm.l_arm, -1.0, 1.0))
+        rate = float(np.max(np.abs(np.gradient(pitch, dt)))) if dx.size > 1 else 0.0
+        if rate <= max_rate * (1 + 1e-9):
+            break
+        scale *= max_rate / rate
     dx, ddx = dx * scale, ddx * scale
     pitch_R = arm.dx_dpitch_sign * np.arcsin(dx / arm.l_arm)
     return ArmSwing(dx=dx, ddx=ddx, pitch_R=pitch_R, pitch_L=-pitch_R, scale=scale, params=arm)
@@ -84,4 +104,4 @@ def peak(x: np.ndarray) -> float:
     return float(np.max(np.abs(x))) if np.size(x) else 0.0
 
 
-__all__ = ["ArmSwing", "arm_displacement", "arm_swing_for", "peak", "REACH"]
+__all__ = ["ArmSwing", "arm_displacement", "arm_swing_for", "peak", "REACH", "RATE_FRACTION"]

@@ -36,6 +36,7 @@ from firmware_py.arm_swing import arm_swing_for, ArmSwing
 from firmware_py.leg_ik import legs_ik
 from firmware_py.model import GRAVITY, UPPER_JOINTS, RobotModel
 from firmware_py.multibody import link_com_trajectories, yaw_moment_eq3, zmp_eq2
+from firmware_py.servo_map import servo_chain_delay_s
 
 # gait phase codes (Pc104Telemetry.GaitPhase)
 PHASE_STAND, PHASE_DOUBLE, PHASE_SWING_L, PHASE_SWING_R, PHASE_DONE = 0, 1, 2, 3, 4
@@ -82,7 +83,9 @@ class GaitParams:
 class GaitPlan:
     """A precomputed motion sampled every dt; index k is tick k of the run.
 
-    leg_q (N, 12) and upper_q (N, 16) joint angles (rad, DBC order); pelvis (N, 3), foot_L/foot_R
+    leg_q (N, 12) and upper_q (N, 16) joint angles (rad, DBC order): the targets to send (the arm
+    rows lead the arms' motion, upper_motion, by the servo chain's delay: see plan_walk; without
+    arm motion the two are the same); pelvis (N, 3), foot_L/foot_R
     (N, 3) sole centres, world (m); zmp_world (N, 2) planned ZMP by eq. 2; zmp_feet (N, 2) the
     same in the feet frame of interfaces.md; phase (N,) uint8 codes PHASE_*; yaw_moment_no_swing
     and yaw_moment (N,) eq. 3 without / with the arm swing (N m; zero arrays when not computed);
@@ -106,6 +109,7 @@ class GaitPlan:
     arm: ArmSwing | None = None
     tau_ff: np.ndarray | None = None
     info: dict = field(default_factory=dict)
+    upper_motion: np.ndarray | None = None   # (N, 16) rad: the arms' planned motion (eqs. 2-3); None: upper_q
 
     def __len__(self) -> int:
         return self.t.size
@@ -288,8 +292,15 @@ def _cart_inverse(zmp_err: np.ndarray, z_c: float, dt: float) -> np.ndarray:
 
 
 def plan_walk(model: RobotModel, params: GaitParams = GaitParams(), arm_swing: bool = True,
-              com_iterations: int = 3) -> GaitPlan:
-    """The walk of `params`: joint trajectories at dt, planned ZMP, yaw moment with/without arms."""
+              com_iterations: int = 3, servo_lead_s: float | None = None) -> GaitPlan:
+    """The walk of `params`: joint trajectories at dt, planned ZMP, yaw moment with/without arms.
+
+    The arm swing must happen when eq. 5 says, but an RC servo arm trails its target by the
+    servo chain's delay (servo_map.servo_chain_delay_s: the 20 ms hold, the latch, the servo's
+    velocity lag; 24.3 ms here, None = that), so upper_q, the targets, lead upper_motion, the
+    motion eqs. 2-3 were computed with, by servo_lead_s. Measured in the yaw scenario (in-process,
+    seed 0, plant-measured 20 ms-mean peak with the plant's rotor correction): 1885 -> 1228
+    kg cm^2/s^2 with it (the arms' yaw moment came ~60 ms after the plan's, the legs' ~15 ms)."""
     p = params
     foot_y = model.leg_geometry.hip_y if p.foot_y_m is None else p.foot_y_m
     steps = _step_table(p, foot_y)
@@ -369,11 +380,13 @@ def plan_walk(model: RobotModel, params: GaitParams = GaitParams(), arm_swing: b
         zmp = zmp_sw
         margin = support_margin(model, zmp, feet["L"], feet["R"], phase, runs)
     tau_ff = plan_feedforward(model, leg_q, upper_q, pelvis, feet["L"], feet["R"], zmp, phase)
+    lead = int(round((servo_chain_delay_s(model.hardware, p.dt) if servo_lead_s is None else servo_lead_s) / p.dt))
+    upper_cmd = np.concatenate([upper_q[lead:], np.repeat(upper_q[-1:], lead, axis=0)]) if lead > 0 else upper_q
     mid = 0.5 * (feet["L"] + feet["R"])
     step_of = np.full(t.size, -1, dtype=np.int64)
     for k, st in enumerate(steps):
         step_of[t >= st[0] - 1e-12] = k
-    return GaitPlan(dt=p.dt, t=t, leg_q=leg_q, upper_q=upper_q, pelvis=pelvis, foot_L=feet["L"],
+    return GaitPlan(dt=p.dt, t=t, leg_q=leg_q, upper_q=upper_cmd, upper_motion=upper_q, pelvis=pelvis, foot_L=feet["L"],
                     foot_R=feet["R"], zmp_world=zmp, zmp_feet=zmp - mid[:, :2], phase=phase,
                     yaw_moment_no_swing=tz0, yaw_moment=tz, zmp_margin_m=float(np.min(margin)),
                     params=p, arm=arm, tau_ff=tau_ff, info={"sway_m": sway, "sway_edge_fraction": edge, "com_x_gamma_m": gamma,

@@ -58,6 +58,7 @@ from firmware_py.fsr_zmp import FsrZmpEstimator
 from firmware_py.ifpc import IfpcController, IfpcParams, ifpc_start_pose
 from firmware_py.ifpc_model import UPPER_JOINTS, IfpcModel
 from firmware_py.ifpc_servo import ServoMotionEstimator
+from firmware_py.servo_map import servo_chain_delay_s
 from firmware_py.leg_ik import legs_ik
 from firmware_py.joint_pid import JointPid, MotorParams, PidGains
 from firmware_py.model import RobotModel, nominal_model
@@ -74,20 +75,6 @@ from firmware_py.servo_map import CALIBRATION_PATH, ServoMapper, ServoTable
 ARM_POSE: dict[str, float] = {"LShoulderPitch": -0.7, "LElbowPitch": -1.22,
                               "RShoulderPitch": -0.7, "RElbowPitch": -1.22}
 PHASES = {"ramp": 0, "settle": 1, "run": 2, "fault": 3}
-
-
-def servo_chain_delay_s(hw: dict, dt_s: float = 0.001, slot_s: float = 0.02, velocity_lag: bool = True) -> float:
-    """How long (s) an arm servo trails the angle the PC104 computed, from the datasheet: the
-    target sent at tick k is latched at k+1 (one tick, dt_s), held for the 20 ms slot (a zero-order
-    hold: slot_s / 2 on average), and the servo follows a moving target by its velocity lag
-    (its motor's torque-speed line, tau_max / speed of drive per rad/s, over its stiffness
-    p_gain: 13.3 ms for the arm servos). The IFPC sends its arm targets this far ahead
-    (IfpcParams.servo_lead_s). Measured (18 s run, trims calibrated): the servos followed the
-    reference 14 ms ahead with the previous 38 ms lead, and 0.3 ms with this one (24.3 ms)."""
-    rows = [hw["rc_servos"][n] for n in UPPER_JOINTS if "Shoulder" in n or "Elbow" in n]
-    lag = float(np.mean([float(r["torque_limit_nm"]) / (float(r["speed_rad_s"]) * float(r["p_gain_nm_per_rad"]))
-                         for r in rows]))
-    return dt_s + 0.5 * slot_s + (lag if velocity_lag else 0.0)
 
 
 @dataclass(frozen=True)

@@ -102,7 +102,8 @@ class PlantHardware:
                 ok = False
             if not ok:
                 raise ValueError(f"link_mass_scale[{name!r}] must be a number in 0.1..10, got {f!r}")
-        self.world = World(hw, dt=self.DT, gui=config.gui, armature=armature, mass_scale=float(config.mass_scale),
+        self.world = World(hw, dt=self.DT, gui=config.gui, armature=armature,
+                           rotor_gear=dict(zip(p.leg_joints, p.dc.n.tolist())), mass_scale=float(config.mass_scale),
                            link_mass_scale=link_scale, friction=config.friction, floor=self.scenario.floor)
         bad = set(link_scale) - set(self.world.link_index)
         if bad:

@@ -32,6 +32,27 @@ Choices (DESIGN section 5):
   0.189 kg m^2 about the ankle axis in pitch (+14 %, computed in the standing pose). An exact joint-space armature would need the
   mass matrix inside PyBullet's contact solve (or rotor links with gear constraints).
   RC servos get their (smaller) reflected inertia the same way.
+- Rotor momentum correction (ROTOR_CORRECTION; the DC joints, those World gets a gear ratio
+  for). The armature inertia carries angular momentum a (w . u) u in the world (a = N^2 J_r, u
+  the joint axis, w the link's rate), N = ~200 times a real rotor's J_r N qd, and the ground
+  must react its rate: with the legs' roll the pitch-axis armature of the thighs, shanks and
+  ankles tips into z, and in the yaw scenario it was ~1550 kg cm^2/s^2 of the 20 ms-mean ground
+  yaw moment peak, with or without the arm swing (decomposed from the links' momentum rates:
+  in-process, seed 0), which eq. 3 does not have and no arm swing can cancel. So each armature
+  term's fictitious momentum k u, k = a (w . u) - J_r N qd, is computed at every read (from the
+  link states the read fetches anyway) and its rate dk/dt u is applied as an external torque on
+  the link's parent, the motor housing, where a real actuator gives back the torque that
+  accelerates its rotor: the joint still feels N^2 J_r (the stability fix above is intact), the
+  world no longer pays for it. Explicit, so it is a feedback loop: unfiltered, with the joints
+  free (coast) the coasting robot blew up within 0.2 s; a first-order low-pass of
+  ROTOR_FILTER_S = 5 ms keeps it stable (the coasting test falls as before) and lags the gait's
+  few-Hz content by ~5 ms. The gyroscopic part k du/dt is left out (it made the loop unstable
+  at speed; small at the gait's link rates). Servo armature is not corrected (8x smaller, the
+  arm pitch axes stay level). Measured: ground yaw moment 20 ms-mean peak, yaw scenario
+  in-process seed 0, without arm swing 3133 -> 2801, with (and the arms' lead, gait.plan_walk)
+  1885 -> 1228; floating free, the links' momentum less the armature's stays within 0.3x of
+  the armature's swing (tests/test_plant_world.py). Cost: +45-65 us a tick (10 more link
+  states, 16 terms, 11 external torques), physics tick thread CPU ~286 -> ~350 us here.
 - Fixed links merged (the speed fix, issue 3). The 8 FSR pad spheres and the l_foot/r_foot plates
   hang on fixed joints under the ankle-roll links; as separate links they were 10 of the 38
   links of the multibody, and the cost of a step is mostly the contact constraint setup
@@ -158,6 +179,8 @@ ROBOT_MASK = 0xFFFF & ~ROBOT_GROUP    # ... which pairs with everything but the 
 KINEMATIC_SERVOS = ("LWristRoll", "LGripper", "RWristRoll", "RGripper")
 ARM_ROOTS = ("LShoulderPitch", "RShoulderPitch")   # the links below these: no collision shapes
 ARM_COLLISION = False
+ROTOR_CORRECTION = True               # remove the armature's fictitious momentum (module docstring)
+ROTOR_FILTER_S = 0.005                # time constant of the correction's low-pass (module docstring)
 
 
 # ---- URDF: freeze kinematic joints, strip arm collisions ------------------------------------
@@ -339,10 +362,14 @@ class World:
                  armature: dict[str, float] | None = None, mass_scale: float = 1.0,
                  link_mass_scale: dict[str, float] | None = None, friction: float | None = None,
                  floor: bool = True, kinematic: tuple[str, ...] | None = None,
-                 arm_collision: bool | None = None) -> None:
+                 arm_collision: bool | None = None, rotor_gear: dict[str, float] | None = None,
+                 rotor_correction: bool | None = None) -> None:
         """kinematic: joints frozen at their standing-pose angle, their angle supplied from
         outside (kinematic_q; default KINEMATIC_SERVOS); arm_collision: keep the arm links'
-        collision shapes (default ARM_COLLISION)."""
+        collision shapes (default ARM_COLLISION); rotor_gear: gear ratio of the joints whose
+        armature is a geared rotor (their real rotor momentum J_r N qd is kept); rotor_correction:
+        remove the armature's fictitious momentum (default ROTOR_CORRECTION, see the module
+        docstring)."""
         self.hw = hw
         self.dt = dt
         if gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
@@ -387,6 +414,8 @@ class World:
         self._index_joints()
         self.base_com_local = np.array(pb.getDynamicsInfo(self.robot, -1, physicsClientId=c)[3])
         self._set_inertia(armature or {})
+        self._rotor_setup(armature or {}, rotor_gear or {},
+                          ROTOR_CORRECTION if rotor_correction is None else rotor_correction)
         for li in range(-1, pb.getNumJoints(self.robot, physicsClientId=c)):
             pb.changeDynamics(self.robot, li, lateralFriction=self.friction, physicsClientId=c)
             pb.setCollisionFilterGroupMask(self.robot, li, ROBOT_GROUP, ROBOT_MASK, physicsClientId=c)
@@ -465,7 +494,7 @@ class World:
                 raise RuntimeError(f"foot link {foot}: a non-pad shape reaches below the pads' lower caps")
             self._pads.append((float(mx), float(my), tuple(table), float(zcap)))
         self._foot_slot = {foot: k for k, foot in enumerate(self.feet)}
-        self._read_links = [self.torso, *self.feet]
+        self._read_links = [self.torso, *self.feet]      # + the armature links (_rotor_setup)
 
     def _lowest_other_shape(self, foot: int, pad_centres: list) -> float | None:
         """z (foot link frame) of the lowest point of the foot's shapes that are not pad spheres."""
@@ -508,6 +537,88 @@ class World:
             pb.changeDynamics(self.robot, li, localInertiaDiagonal=(np.array(info[2]) + a).tolist(),
                               physicsClientId=c)
 
+    def _rotor_setup(self, armature: dict[str, float], gear: dict[str, float], on: bool) -> None:
+        """Per link carrying the armature of a geared joint (those in `gear`): its parent and the
+        terms of its fictitious momentum: (column of the link rotation that is the joint axis,
+        axis sign, armature kg m^2, the joint's act_idx position or -1 for a parent share,
+        J_r N = armature / N for the real rotor's own momentum)."""
+        terms: dict[int, list] = {}
+        act_pos = {j: i for i, j in enumerate(self.act_idx)}
+        for jname, n in (gear.items() if on else ()):
+            j_arm = float(armature.get(jname, 0.0))
+            if jname in self.kinematic or j_arm <= 0 or n <= 0:
+                continue
+            j = self.joint_index[jname]
+            ax = self.axis[j]
+            col = max(range(3), key=lambda i: abs(ax[i]))
+            if sorted(abs(v) for v in ax) != [0.0, 0.0, 1.0]:
+                raise RuntimeError(f"joint {jname}: the rotor correction needs an axis along x, y or z")
+            sign = 1.0 if ax[col] > 0 else -1.0
+            terms.setdefault(j, []).append((col, sign, j_arm, act_pos[j], j_arm / float(n)))
+            if jname.endswith(PARENT_SHARE_JOINTS):
+                terms.setdefault(self.parent_link[j], []).append((col, sign, j_arm, -1, 0.0))
+        links = sorted(terms)
+        if any(li < 0 for li in links):
+            raise RuntimeError("armature on the base link: it has no parent to react on")
+        base = [self.torso, *self.feet]
+        self._read_links = base + [li for li in links if li not in base]
+        slot = {li: k for k, li in enumerate(self._read_links)}
+        # (slot of the link's state in read()'s getLinkStates answer, parent link, terms)
+        self._rotor = [(slot[li], self.parent_link[li], terms[li]) for li in links]
+        self._rotor_parent = [self.parent_link[li] for li in links for _ in terms[li]]   # per term
+        self._rotor_h: list | None = None          # (k, axis) per term at the last read
+        self._rotor_beta = min(1.0, self.dt / ROTOR_FILTER_S)
+        self._rotor_out = {p: [0.0, 0.0, 0.0] for p in self._rotor_parent}   # filtered torques
+        self._rotor_items = list(self._rotor_out.items())
+        self.rotor_torques: list = []              # (parent link, world torque N m) for the next step
+
+    def _rotor_update(self, states) -> None:
+        """Fictitious rotor momentum at this read and the parent torques that remove its rate."""
+        qd = self.qd_sim
+        hs = []
+        for slot, _parent, terms in self._rotor:
+            s = states[slot]
+            x, y, z, w = s[1]
+            wx, wy, wz = s[7]
+            for col, sign, arm, pos, real in terms:
+                if col == 0:        # the link's x, y or z axis in the world: a column of R(q)
+                    ux, uy, uz = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
+                elif col == 1:
+                    ux, uy, uz = 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)
+                else:
+                    ux, uy, uz = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+                k = arm * (wx * ux + wy * uy + wz * uz)
+                if pos >= 0:
+                    k -= real * sign * qd[pos]
+                hs.append((k, ux, uy, uz))
+        prev = self._rotor_h
+        self._rotor_h = hs
+        if prev is None:
+            for f in self._rotor_out.values():
+                f[0] = f[1] = f[2] = 0.0
+            self.rotor_torques = []
+            return
+        inv = 1.0 / self.dt
+        acc: dict[int, list] = {}
+        for parent, (k, ux, uy, uz), p in zip(self._rotor_parent, hs, prev):
+            dk = (k - p[0]) * inv
+            t = acc.get(parent)
+            if t is None:
+                acc[parent] = [dk * ux, dk * uy, dk * uz]
+            else:
+                t[0] += dk * ux
+                t[1] += dk * uy
+                t[2] += dk * uz
+        # first-order low-pass (ROTOR_FILTER_S): the explicit correction is a feedback loop
+        b = self._rotor_beta
+        out = self._rotor_out
+        for parent, t in acc.items():
+            f = out[parent]
+            f[0] += b * (t[0] - f[0])
+            f[1] += b * (t[1] - f[1])
+            f[2] += b * (t[2] - f[2])
+        self.rotor_torques = self._rotor_items
+
     def add_ground(self, body: int) -> None:
         """Register a body the robot stands on (contacts with it are the ground reaction)."""
         self.ground_ids.append(body)
@@ -524,6 +635,7 @@ class World:
             if n in self.kinematic:
                 continue
             pb.resetJointState(self.robot, self.joint_index[n], q, 0.0, physicsClientId=c)
+        self._rotor_h = None                   # a teleport is not a momentum change
         self.read()                            # the sampled state follows the teleport
 
     @property
@@ -550,7 +662,9 @@ class World:
         self._q = self._qd = self._pad_f = None
         ls = pb.getLinkStates(robot, self._read_links, computeLinkVelocity=1, physicsClientId=c)
         self.torso_state = ls[0]
-        self.foot_states = ls[1:]
+        self.foot_states = ls[1:3]
+        if self._rotor:
+            self._rotor_update(ls)
         if len(self.ground_ids) == 1:
             cps = pb.getContactPoints(robot, self.ground_ids[0], physicsClientId=c)
         else:
@@ -619,7 +733,10 @@ class World:
                                      physicsClientId=self.cid)
 
     def step(self) -> None:
-        pb.stepSimulation(physicsClientId=self.cid)
+        c, robot = self.cid, self.robot
+        for parent, t in self.rotor_torques:
+            pb.applyExternalTorque(robot, parent, t, pb.WORLD_FRAME, physicsClientId=c)
+        pb.stepSimulation(physicsClientId=c)
 
     def link_state(self, link: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(COM position, rotation matrix world<-link, linear velocity of COM, angular velocity)."""

@@ -379,3 +379,69 @@ def test_arm_links_have_no_collision_shapes_the_rest_do():
         assert {w.torso, w.link_index["head"], w.link_index["pelvis"], *w.feet} <= shaped
     finally:
         h.close()
+
+
+def _floating_leg_swing(rotor_correction: bool, ticks: int = 300) -> tuple[np.ndarray, np.ndarray]:
+    """Zero gravity, no floor: one leg swings under joint torques. Returns, per tick, the links'
+    angular momentum about the COM with the armature inertia World puts in them (world, N m s)
+    and the armature's own share of it (computed here from the link states and the datasheet)."""
+    from plant.params import make_params
+    from plant.world import PARENT_SHARE_JOINTS, World
+    hw = hsrv_description.load_hardware()
+    p = make_params(0, hw=hw)
+    armature = dict(zip(p.leg_joints, p.dc.j_reflected))
+    w = World(hw, armature=armature, rotor_gear=dict(zip(p.leg_joints, p.dc.n.tolist())), floor=False,
+              rotor_correction=rotor_correction)
+    c, robot = w.cid, w.robot
+    pb.setGravity(0, 0, 0, physicsClientId=c)
+    n_links = pb.getNumJoints(robot, physicsClientId=c)
+    links = list(range(-1, n_links))
+    # where World puts the armature: the child link, and for the hip roll and pitch also the parent
+    arm_axes = [(w.joint_index[n], np.abs(np.array(w.axis[w.joint_index[n]])), a) for n, a in armature.items()]
+    arm_axes += [(w.parent_link[w.joint_index[n]], np.abs(np.array(w.axis[w.joint_index[n]])), a)
+                 for n, a in armature.items() if n.endswith(PARENT_SHARE_JOINTS)]
+    hip, knee = w.act_idx.index(w.joint_index["LHipPitch"]), w.act_idx.index(w.joint_index["LKneePitch"])
+    total, arm = [], []
+    for k in range(ticks):
+        tau = [0.0] * w.n_act
+        tau[hip] = 0.4 * np.sin(2 * np.pi * 4 * k * 1e-3)
+        tau[knee] = -0.3 * np.sin(2 * np.pi * 4 * k * 1e-3)
+        w.apply_torques(tau)
+        w.step()
+        w.read()
+        m, r, v, L, states = [], [], [], np.zeros(3), {}
+        for li in links:
+            mass, _, inertia = pb.getDynamicsInfo(robot, li, physicsClientId=c)[:3]
+            pos, rot, lin, ang = w.link_state(li)
+            states[li] = (rot, ang)
+            m.append(mass); r.append(pos); v.append(lin)
+            L += rot @ (np.array(inertia) * (rot.T @ ang))
+        m, r, v = np.array(m), np.array(r), np.array(v)
+        com = (m[:, None] * r).sum(0) / m.sum()
+        L += (m[:, None] * np.cross(r - com, v)).sum(0)
+        h = np.zeros(3)
+        for li, axis, a in arm_axes:
+            rot, ang = states[li]
+            u = rot @ axis
+            h += a * (ang @ u) * u
+        total.append(L)
+        arm.append(h)
+    w.close()
+    return np.array(total), np.array(arm)
+
+
+def test_rotor_correction_removes_the_armatures_fictitious_momentum():
+    """A real rotor's momentum is J_r N qd, not the N^2 J_r w the armature inertia gives the link
+    (plant/world.py). Floating free, with no external force, the links' own momentum (less the
+    armature's share) must stay put. Without the correction the links' total WITH the armature
+    is what stays put, so the real momentum swings by the armature's; with it, the external
+    torques pay for the armature's momentum (what is left: the 5 ms filter and the gyroscopic
+    part the correction leaves out, with the body spinning at 2.5 rad/s here)."""
+    total, arm = _floating_leg_swing(True)
+    real = total - arm - (total - arm)[0]
+    assert np.abs(arm).max() > 1e-2                          # the swing gives the armature momentum
+    assert np.abs(real).max() < 0.35 * np.abs(arm).max()
+    assert np.abs(real[-1]).max() < 0.1 * np.abs(arm).max()
+    total0, arm0 = _floating_leg_swing(False)
+    assert np.abs(total0 - total0[0]).max() < 0.05 * np.abs(arm0).max()   # conserved
+    assert np.abs(total0 - arm0).max() > 0.8 * np.abs(arm0).max()
