@@ -36,6 +36,7 @@ from firmware_py.zmp_comp import AxisCompensator, CompensatorConfig
 HIP_PITCH = [LEG_JOINTS.index("LHipPitch"), LEG_JOINTS.index("RHipPitch")]
 WAIST_PITCH = UPPER_JOINTS.index("WaistPitch")
 WAIST_ROLL = UPPER_JOINTS.index("WaistRoll")
+PHASE_CODES = {"ramp": 0, "calibrate": 1, "run": 2}   # the log's phase_code
 
 
 @dataclass(frozen=True)
@@ -229,7 +230,7 @@ class HuroSotController:
         log = {"zmp_meas": meas, "zmp_des": (zdx, zdy), "theta": (self.comp_x.theta, self.comp_y.theta),
                "q_des": q_des, "fsr_force": pad_forces, "yaw_planned": yaw,
                "yaw_planned_noswing": float(plan.yaw_moment_no_swing[i]) if phase == "run" else 0.0,
-               "phase_code": {"ramp": 0, "calibrate": 1, "run": 2}[phase],
+               "phase_code": PHASE_CODES[phase],
                "plan_index": i, "step_index": int(plan.info["step_of"][i]) if "step_of" in plan.info else 0}
         return Command(duty=duty, upper_targets=upper, telemetry=tel, log=log)
 

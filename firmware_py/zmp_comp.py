@@ -137,32 +137,38 @@ class AxisCompensator:
         cfg = self.config
         if not (math.isfinite(zmp_des) and math.isfinite(zmp_meas)) or force_n <= 0.0:
             return self.theta  # no information: hold
-        e = max(-cfg.error_limit_m, min(cfg.error_limit_m, zmp_des - zmp_meas))
+        T = cfg.period_s
+        lim_e = cfg.error_limit_m
+        e = zmp_des - zmp_meas               # clamps written out: max(-L, min(L, x)), same values
+        e = e if e < lim_e else lim_e
+        e = e if e > -lim_e else -lim_e
         if cfg.error_filter_hz is not None:
-            if self.error_filtered is None:
-                self.error_filtered = e
-            a = cfg.period_s / (cfg.period_s + 1.0 / (2.0 * math.pi * cfg.error_filter_hz))
-            self.error_filtered += a * (e - self.error_filtered)
-            e = self.error_filtered
-        e_step = e * cfg.period_s / cfg.time_constant_s
+            ef = self.error_filtered
+            if ef is None:
+                ef = e
+            a = T / (T + 1.0 / (2.0 * math.pi * cfg.error_filter_hz))
+            ef += a * (e - ef)
+            self.error_filtered = e = ef
+        e_step = e * T / cfg.time_constant_s
         M_A = force_n
         M_B = M_A * (zmp_meas - waist_offset)
-        alpha = self.pend.alpha + self.theta
-        coeffs = eq24_cubic(self.pend, alpha, self.last_increment, e_step, M_A, M_B,
-                            cfg.w_g, cfg.w_a, cfg.period_s)
-        d = least_magnitude_real_root(*coeffs)
+        theta = self.theta
+        d = least_magnitude_real_root(*eq24_cubic(self.pend, self.pend.alpha + theta, self.last_increment,
+                                                  e_step, M_A, M_B, cfg.w_g, cfg.w_a, T))
         if d is None or not math.isfinite(d):
             d = 0.0
         if cfg.rate_limit_rad_s is not None:
-            dmax = cfg.rate_limit_rad_s * cfg.period_s
-            d = max(-dmax, min(dmax, d))
-        new = self.theta + d
+            dmax = cfg.rate_limit_rad_s * T
+            d = d if d < dmax else dmax
+            d = d if d > -dmax else -dmax
+        new = theta + d
         lim = cfg.theta_max_rad
         self.saturated = abs(new) > lim
-        new = max(-lim, min(lim, new))       # anti-windup: the state never leaves the clamp
-        self.last_increment = new - self.theta
+        new = new if new < lim else lim       # anti-windup: the state never leaves the clamp
+        new = new if new > -lim else -lim
+        self.last_increment = new - theta
         self.theta = new
-        return self.theta
+        return new
 
     @property
     def joint_angle(self) -> float:
