@@ -139,6 +139,14 @@ def send_message(bus: Any, codec: Any, name: str, signals: dict[str, float]) -> 
         log.warning("send %s failed: %s", name, exc)
 
 
+def send_frame(bus: Any, msg: can.Message) -> None:
+    """send_message for a frame already built."""
+    try:
+        bus.send(msg)
+    except can.CanError as exc:
+        log.warning("send 0x%03X failed: %s", msg.arbitration_id, exc)
+
+
 def loop_summary(codec: Any, timer: ComputeTimer, stop: StopFlag) -> dict[str, Any]:
     """The part of a node's end-of-run summary every node shares: frames, stop reason, compute time."""
     return {"frames": {"decoded": codec.decoded, **codec.error_summary()}, "stop_reason": stop.reason,

@@ -29,9 +29,10 @@ import can
 import numpy as np
 
 from bus.clock import LockstepClock, disable_realtime, enable_realtime
-from bus.codec import Codec, signal_names
+from bus.codec import Codec, brs_of, signal_names
 from firmware_py.controller import Command, Controller, Sensors
-from firmware_py.node_runtime import ComputeTimer, RunLog, StopFlag, loop_summary, send_message, write_summary
+from firmware_py.node_runtime import (ComputeTimer, RunLog, StopFlag, loop_summary, send_frame, send_message,
+                                      write_summary)
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +89,10 @@ class Pc104Node:
             if fc is not None and not m.is_extended_frame:
                 self._fast_rx[m.frame_id] = (name, fc.decode_checked, m.length)
         self._tel_limits = _dbc_limits(self.codec, "Pc104Telemetry")
+        # the per-tick commands packed by the codec's generated clipping packers (values in this
+        # order, saturated at the DBC limits: what np.clip + encode did, the same bytes)
+        self._pack_dc = self._packer("DcMotorCmd", ["Tick", "Enable", *self._duty])
+        self._pack_upper = self._packer("UpperBodyTarget", ["Tick", *self._target])
 
     # --- read --------------------------------------------------------------------------------
     def _decode(self, frame: can.Message) -> tuple[str, dict[str, float]] | None:
@@ -169,16 +174,39 @@ class Pc104Node:
     def _send(self, name: str, signals: dict[str, float]) -> None:
         send_message(self.bus, self.codec, name, signals)
 
+    def _packer(self, name: str, order: list[str]) -> tuple[Any, dict[str, Any]] | None:
+        """(pack(*values) -> payload, can.Message arguments) of a message, None without a fast codec."""
+        fc = self.codec.fast_codec(name)
+        if fc is None:
+            return None
+        m = self.codec.message(name)
+        return fc.clipped_packer(order, positional=True), dict(
+            arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame, is_fd=bool(m.is_fd),
+            bitrate_switch=brs_of(m, self.codec.db) and bool(m.is_fd))
+
+    def _send_packed(self, packer: tuple[Any, dict[str, Any]], *values: Any) -> None:
+        pack, fields = packer
+        data = pack(*values)
+        send_frame(self.bus, can.Message(data=data, dlc=len(data), **fields))
+
     def _write(self, tick: int, fb_tick: int, cmd: Command) -> None:
-        sig = dict(zip(self._duty, _clip_list(cmd.duty, 1.0)))    # np.clip(duty, -1, 1)
-        sig["Tick"] = fb_tick
-        sig["Enable"] = int(bool(cmd.enable) and self.node_mode == MODE_RUN)
-        self._send("DcMotorCmd", sig)
+        enable = int(bool(cmd.enable) and self.node_mode == MODE_RUN)
+        if self._pack_dc is not None:          # duties saturated at the DBC's [-1, 1] by the packer
+            d = cmd.duty
+            self._send_packed(self._pack_dc, fb_tick, enable, *(d.tolist() if isinstance(d, np.ndarray) else d))
+        else:
+            sig = dict(zip(self._duty, _clip_list(cmd.duty, 1.0)))    # np.clip(duty, -1, 1)
+            sig["Tick"] = fb_tick
+            sig["Enable"] = enable
+            self._send("DcMotorCmd", sig)
         if tick % UPPER_PERIOD_TICKS == 0:
             self._upper = np.asarray(cmd.upper_targets, dtype=float)
-            tgt = dict(zip(self._target, _clip_list(self._upper, 3.2767)))
-            tgt["Tick"] = fb_tick
-            self._send("UpperBodyTarget", tgt)
+            if self._pack_upper is not None:   # saturated at the DBC's +-3.2767 rad
+                self._send_packed(self._pack_upper, fb_tick, *self._upper.tolist())
+            else:
+                tgt = dict(zip(self._target, _clip_list(self._upper, 3.2767)))
+                tgt["Tick"] = fb_tick
+                self._send("UpperBodyTarget", tgt)
         if tick % STATUS_PERIOD_TICKS == STATUS_PHASE_TICKS:
             if cmd.telemetry:
                 tel = {k: float(v) for k, v in cmd.telemetry.items()}
