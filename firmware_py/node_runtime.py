@@ -23,6 +23,7 @@ class StopFlag:
 
     def __init__(self) -> None:
         self._event = threading.Event()
+        self._set = False        # what bool() reads: a node's loop asks once per frame
         self.reason = ""
 
     def install(self) -> "StopFlag":
@@ -35,10 +36,11 @@ class StopFlag:
 
     def set(self, reason: str) -> None:
         self.reason = self.reason or reason
+        self._set = True
         self._event.set()
 
     def __bool__(self) -> bool:
-        return self._event.is_set()
+        return self._set
 
     def wait(self, timeout_s: float) -> bool:
         """Sleep up to `timeout_s` wall seconds, less if the flag is set meanwhile; True if set."""

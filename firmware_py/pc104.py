@@ -93,6 +93,10 @@ class Pc104Node:
         # order, saturated at the DBC limits: what np.clip + encode did, the same bytes)
         self._pack_dc = self._packer("DcMotorCmd", ["Tick", "Enable", *self._duty])
         self._pack_upper = self._packer("UpperBodyTarget", ["Tick", *self._target])
+        self._tel_names = [n for n, _, _ in self._tel_limits if n != "Tick"]
+        self._pack_tel = self._packer("Pc104Telemetry", ["Tick", *self._tel_names])
+        self._p99_us = 0.0              # LoopTimeP99 of the status frame, refreshed every 100 ms
+        self._status_count = 0
 
     # --- read --------------------------------------------------------------------------------
     def _decode(self, frame: can.Message) -> tuple[str, dict[str, float]] | None:
@@ -208,14 +212,21 @@ class Pc104Node:
                 tgt["Tick"] = fb_tick
                 self._send("UpperBodyTarget", tgt)
         if tick % STATUS_PERIOD_TICKS == STATUS_PHASE_TICKS:
-            if cmd.telemetry:
-                tel = {k: float(v) for k, v in cmd.telemetry.items()}
+            tel = cmd.telemetry
+            if tel and self._pack_tel is not None:     # saturated at the DBC limits, 0 where absent
+                get = tel.get
+                self._send_packed(self._pack_tel, fb_tick, *[get(n, 0.0) for n in self._tel_names])
+            elif tel:
+                tel = {k: float(v) for k, v in tel.items()}
                 tel["Tick"] = fb_tick
                 self._send("Pc104Telemetry", _clip_to_limits(self._tel_limits, tel))
             self._send_status(fb_tick)
 
     def _send_status(self, tick: int) -> None:
         stale = self._stale() if self.node_mode != MODE_INIT else ()
+        if self._status_count % 10 == 0:    # a percentile over the last 1000 periods: ~10 us
+            self._p99_us = min(self.timer.p99_us(), 65535)
+        self._status_count += 1
         self._send("Pc104Status", {
             "Tick": max(tick, 0), "Mode": self.node_mode,
             "Controller": CONTROLLER_IDS.get(self.controller.name, 0),
@@ -223,7 +234,7 @@ class Pc104Node:
             "StaleImu": int("ImuFeedback" in stale),
             "DeadlineMisses": min(self.deadline_misses, 65535),
             "Malformed": min(self.codec.malformed, 65535), "Unknown": min(self.codec.unknown, 65535),
-            "LoopTimeP99": min(self.timer.p99_us(), 65535)})
+            "LoopTimeP99": self._p99_us})
 
     # --- loops -------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
