@@ -38,6 +38,7 @@ SENDER_PHASE_S = {"PLANT": 0.0, "PC104": PC104_PHASE_S, "ATMEGA": ATMEGA_PHASE_S
 HOLD_TICKS = 50           # frames are written once the plant is this many ticks further
 MAX_AHEAD_TICKS = 1000    # a Tick further ahead of the plant's than this is garbage: use the plant's
 LOCKSTEP_BATCH_S = 0.005  # lockstep: drain the queue, then let frames pile up this long (see _loop)
+MAX_BATCH = 128           # frames read before they are handled (the rest stay queued meanwhile)
 
 
 class TraceRecorder:
@@ -97,8 +98,12 @@ class TraceRecorder:
         leaves the CPU to the plant and the firmware on a 2-core machine, and a batch is stamped
         and written in one go (on_frames). The nap: 5 ms cost 10 % less CPU than 2 ms
         (benchmarks/recorder_speed.py bus mode, 3x real time: 73 -> 66 us per tick) and queues
-        ~80 frames at 3x real time, far below what a sender's pair holds (~2700 frames). From
-        tick 1 on (see below). Real time: every frame at once (its receive timestamp is the
+        ~80 frames at 3x real time, far below what a sender's pair holds (~2700 frames). A
+        drain is handled MAX_BATCH frames at a time, reading between: a starved thread (this one
+        is SCHED_OTHER, the nodes SCHED_FIFO) that read its whole backlog before handling any of
+        it left the senders' queues filling at the full frame rate meanwhile, and they overflowed
+        (frames dropped) in loaded runs, where handling them as they are read only lets a queue
+        grow by the difference of the two rates. From tick 1 on (see below). Real time: every frame at once (its receive timestamp is the
         trace's)."""
         recv = self.bus.recv
         cpu0 = time.thread_time()
@@ -112,10 +117,14 @@ class TraceRecorder:
                 # sent before SimTick(0) into tick 0 (a "repeated" status in the trace check)
                 if self.batch_s > 0 and self.tick >= 1:
                     batch = [msg]
-                    append = batch.append
-                    while (msg := recv(timeout=0)) is not None:
-                        append(msg)
-                    self.on_frames(batch)
+                    while True:
+                        append = batch.append
+                        while len(batch) < MAX_BATCH and (msg := recv(timeout=0)) is not None:
+                            append(msg)
+                        self.on_frames(batch)
+                        if len(batch) < MAX_BATCH:
+                            break
+                        batch = []
                     self._stop.wait(self.batch_s)
                 else:
                     self.on_frames((msg,))
