@@ -15,8 +15,15 @@ queries with the pad-force assignment), and the thread CPU time per tick (what t
 tick costs this process, less swayed by other load than wall time). Each figure is the median over --repeats runs; the
 machine is shared, so expect noise and quote p50/p99, not the max.
 
-The lockstep real-time factor (plant node against a minimal responder over the embedded bus)
-belongs to the plant-node engineer: fill in lockstep_rtf() below; main() prints what it returns.
+The lockstep real-time factor (plant node against a minimal responder over the embedded bus):
+lockstep_rtf() below; --lockstep-log runs it with the per-tick ground-truth log, as `hurohil run`.
+Figures (2026-12-14, this 2-core VM under other sessions' load, load average 3-6; base e445643,
+old plant node vs the one after this date's node work, same physics, runs alternated, 2 x 3 runs):
+without the log, plant CPU 511-543 -> 479-567 us/tick, lockstep 1.6-1.8x -> 1.6-2.0x (noise as
+large as the change: the node's own per-tick work fell ~10-20 us); with the per-tick log, plant
+CPU 614-663 -> 517-553 us/tick and tick p50 minus physics step p50 191-207 -> 145-155 us,
+lockstep 1.2-1.6x -> 1.7-1.9x. Still missing the 3x target: the physics tick itself (PyBullet's
+step + World.read + the models, ~290-330 us here) leaves 1 ms / 3 = 333 us no room.
 """
 from __future__ import annotations
 
@@ -99,7 +106,10 @@ def physics_tick(ticks: int, warmup: int = 500, seed: int = 0) -> dict:
 # (the last feedback frame of tick k) with DcMotorCmd(k) (a joint PD on EncoderFeedback(k), so
 # the robot stands) and, every 20th tick, ServoPulse(k).
 # The figure is the plant's own sim time / wall time of its run loop (PyBullet start-up
-# excluded), median over the runs; no ground-truth log (that costs a contact query per tick).
+# excluded), median over the runs, and the plant process's CPU per tick (summary
+# cpu_per_tick_us: what `hurohil run` reports as metrics.json cpu_per_tick_us.plant). By default
+# no ground-truth log (the ground truth every 10th tick, for SimGroundTruth); --lockstep-log runs
+# the plant as `hurohil run` does, with the per-tick ground-truth log (a contact query per tick).
 
 def lockstep_responder(channel: str, ready=None) -> None:
     """A minimal PC104 + ATMEGA: each tick a joint PD to the standing pose (so the robot stands,
@@ -153,7 +163,7 @@ def lockstep_responder(channel: str, ready=None) -> None:
         bus.shutdown()
 
 
-def lockstep_run(sim_s: float) -> dict:
+def lockstep_run(sim_s: float, with_log: bool = False) -> dict:
     """One lockstep run of the plant node against the responder; the node's summary dict."""
     import multiprocessing as mp
     import os
@@ -170,8 +180,9 @@ def lockstep_run(sim_s: float) -> dict:
         ready.wait(60)
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "summary.json"
+            log = ["--log", str(Path(tmp) / "plant.npz")] if with_log else []
             subprocess.run([sys.executable, "-m", "plant", "-c", channel, "--duration", f"{sim_s:g}",
-                            "--summary-json", str(out)], check=True, stdout=subprocess.DEVNULL,
+                            "--summary-json", str(out), *log], check=True, stdout=subprocess.DEVNULL,
                            cwd=Path(__file__).resolve().parent.parent)
             return json.loads(out.read_text())
     finally:
@@ -182,7 +193,7 @@ def lockstep_run(sim_s: float) -> dict:
 
 def lockstep_rtf(args: argparse.Namespace) -> dict | None:
     """Lockstep real-time factor of the plant node over the embedded bus (target >= 3x)."""
-    runs = [lockstep_run(args.ticks / 1000.0) for _ in range(min(args.repeats, 3))]
+    runs = [lockstep_run(args.ticks / 1000.0, args.lockstep_log) for _ in range(min(args.repeats, 3))]
     med = lambda f: statistics.median(f(r) for r in runs)  # noqa: E731
     rtf = med(lambda r: r["real_time_factor"])
     # what the median tick allows (plant work + wait for the responder): the wall-clock figure
@@ -198,7 +209,7 @@ def lockstep_rtf(args: argparse.Namespace) -> dict | None:
             "wait_p99_us": med(lambda r: r["lockstep"]["wait_p99_us"]),
             "timeouts": sum(sum(r["lockstep"]["timeouts"].values()) for r in runs),
             "dc_missing": sum(r["dc"]["missing"] for r in runs), "fell": any(r["fell"] for r in runs),
-            "runs": len(runs)}
+            "runs": len(runs), "ground_truth_log": bool(args.lockstep_log)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -206,10 +217,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks", type=int, default=5000, help="timed ticks per run (default 5000)")
     ap.add_argument("--repeats", type=int, default=3, help="runs; medians are reported (default 3)")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    ap.add_argument("--lockstep-log", action="store_true",
+                    help="lockstep runs write the per-tick ground-truth log, as `hurohil run` does")
+    ap.add_argument("--lockstep-only", action="store_true", help="skip the physics tick")
     args = ap.parse_args(argv)
     if args.ticks < 100 or args.repeats < 1:
         print("plant_speed: --ticks must be >= 100 and --repeats >= 1", file=sys.stderr)
         return 2
+    if args.lockstep_only:
+        lock = lockstep_rtf(args)
+        print(json.dumps(lock) if args.json else
+              "lockstep: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in lock.items()))
+        return 0
     runs = [physics_tick(args.ticks) for _ in range(args.repeats)]
     res = {k: statistics.median(r[k] for r in runs) for k in ("median_us", "p90_us", "p99_us", "cpu_median_us", "step_only_median_us",
                                                          "read_median_us")}

@@ -215,11 +215,14 @@ class GroundTruthLog:
 
     Row k is the state at t = k * DT (when feedback k was sampled) and the commands that act
     over [k, k+1]. float32 except t/tick (about 0.4 kB per tick, 25 MB per sim minute).
-    A full ground truth costs a PyBullet contact query and some float arithmetic, about 40-90 us
-    a tick here: in lockstep every tick is logged (the run is just slower); in real time one row
-    per 10 ticks by default (``--truth-every``), at the ticks of the SimGroundTruth frames
-    (5, 15, 25, ...) so one contact query serves both. The `tick` column says which ticks a
-    log holds.
+    A full ground truth (plant.ground_truth.measure_flat on the contacts World.read fetched,
+    plus two base-state queries) costs about 30 us a tick here (50 us inside a running plant,
+    caches cold after the physics step), its row about 5 us: in lockstep every tick is logged
+    (the run is just slower); in real time one row per 10 ticks by default (``--truth-every``),
+    at the ticks of the SimGroundTruth frames (5, 15, 25, ...) so one query serves both. The
+    `tick` column says which ticks a log holds. Rows are packed flat (one struct.pack of plain
+    floats per tick) and cast to the field dtypes a chunk at a time: the per-field numpy
+    conversions this replaced cost ~30 us a tick.
     """
 
     FIELDS: dict[str, tuple[int, type]] = {
