@@ -95,16 +95,16 @@ class TraceRecorder:
         """Drain the bus. In lockstep the stamps come from the model, not from when a frame was
         read, so the thread reads in batches: everything queued, then a `batch_s` nap (the bus
         queues thousands of frames per receiver). One wake-up per batch instead of one per frame
-        leaves the CPU to the plant and the firmware on a 2-core machine, and a batch is stamped
-        and written in one go (on_frames). The nap: 5 ms cost 10 % less CPU than 2 ms
+        leaves the CPU to the plant and the firmware on a 2-core machine, and frames are stamped
+        and written a chunk at a time (on_frames). The nap: 5 ms cost 10 % less CPU than 2 ms
         (benchmarks/recorder_speed.py bus mode, 3x real time: 73 -> 66 us per tick) and queues
-        ~80 frames at 3x real time, far below what a sender's pair holds (~2700 frames). A
-        drain is handled MAX_BATCH frames at a time, reading between: a starved thread (this one
-        is SCHED_OTHER, the nodes SCHED_FIFO) that read its whole backlog before handling any of
-        it left the senders' queues filling at the full frame rate meanwhile, and they overflowed
-        (frames dropped) in loaded runs, where handling them as they are read only lets a queue
-        grow by the difference of the two rates. From tick 1 on (see below). Real time: every frame at once (its receive timestamp is the
-        trace's)."""
+        ~80 frames at 3x real time, far below what a sender's pair holds (~2700 frames). A chunk
+        is at most MAX_BATCH frames, read again between chunks: a starved thread (this one is
+        SCHED_OTHER, the nodes SCHED_FIFO) that read its whole backlog before handling any of it
+        left the senders' queues filling at the full frame rate meanwhile, and in loaded runs
+        they overflowed (frames dropped); handled as read, a queue only grows by the difference
+        of the two rates. From tick 1 on (see below). Real time: every frame at once (its
+        receive timestamp is the trace's)."""
         recv = self.bus.recv
         cpu0 = time.thread_time()
         try:
@@ -163,8 +163,7 @@ class TraceRecorder:
         Per frame a dict look-up of its kind replaces the ID tests and the release/duration
         calls; the flush (arbitration and writing) runs once per call, not once per new tick: the
         same trace whenever every frame arrives within HOLD_TICKS ticks (the model's output does
-        not depend on where it is cut, only on which frames it has); a loaded lockstep run reads
-        up to ~100 ticks' frames per batch."""
+        not depend on where it is cut, only on which frames it has)."""
         self.frames += len(msgs)
         by_id = self.by_id
         kinds = self._kinds

@@ -3,13 +3,15 @@
 Why: `hurohil run` records 5-10 frames per 1 ms tick in a thread of the run process, next to
 the plant and PC104 on a 2-core machine, and python-can's writers build every frame's record
 from scratch (BLF: channel2int, len2dlc, three struct packs, four list appends; ASC: a
-17-field str.format), 5-7 us per frame here, the larger part of the recorder's CPU. All of a
-record but its time stamp and payload depends only on the frame's kind (ID, flags, lengths,
-channel), so the writers here build that part once per kind *with python-can's own code* (the
-first frame of a kind is written by it and its output kept as the template) and per frame only
-pack the stamp and the payload. Frames the template cannot describe (error frames, a record whose
-payload is not the data as is) always go through python-can. tests/test_trace_writers.py checks
-the files are byte for byte python-can's.
+17-field str.format). All of a record but its time stamp and payload depends only on the
+frame's kind (ID, flags, lengths, channel), so the writers here build that part once per kind
+*with python-can's own code* (the first frame of a kind is written by it and its output kept as
+the template; ASC: where the payload sits is found from a second, unwritten line with every
+payload nibble flipped) and per frame only pack the stamp and the payload. Frames the template
+cannot describe (error frames, a record whose payload is not the data as is) always go through
+python-can. tests/test_trace_writers.py checks the files are byte for byte python-can's. Per
+frame of a yaw run here: BLF 4.9 -> 3.3 us (2.7 of it zlib, which stays: same bytes), ASC
+12.5 -> 1.8 us.
 """
 from __future__ import annotations
 
@@ -19,7 +21,6 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import can
-from can.io import asc as _asc
 from can.io import blf as _blf
 
 # BLF object = base header (16 B) + v1 object header (flags, client index, version: 8 B; stamp: Q)
