@@ -97,6 +97,7 @@ class Pc104Node:
         self._pack_tel = self._packer("Pc104Telemetry", ["Tick", *self._tel_names])
         self._p99_us = 0.0              # LoopTimeP99 of the status frame, refreshed every 100 ms
         self._status_count = 0
+        self._nan_warned = False
 
     # --- read --------------------------------------------------------------------------------
     def _decode(self, frame: can.Message) -> tuple[str, dict[str, float]] | None:
@@ -197,7 +198,12 @@ class Pc104Node:
         enable = int(bool(cmd.enable) and self.node_mode == MODE_RUN)
         if self._pack_dc is not None:          # duties saturated at the DBC's [-1, 1] by the packer
             d = cmd.duty
-            self._send_packed(self._pack_dc, fb_tick, enable, *(d.tolist() if isinstance(d, np.ndarray) else d))
+            duty = d.tolist() if isinstance(d, np.ndarray) else d
+            total = sum(duty)
+            if total != total:                 # a nan duty (the packer would read -1): motors off
+                self._nan_command("duty", tick)
+                duty, enable = [0.0] * len(self._duty), 0
+            self._send_packed(self._pack_dc, fb_tick, enable, *duty)
         else:
             sig = dict(zip(self._duty, _clip_list(cmd.duty, 1.0)))    # np.clip(duty, -1, 1)
             sig["Tick"] = fb_tick
@@ -206,7 +212,10 @@ class Pc104Node:
         if tick % UPPER_PERIOD_TICKS == 0:
             self._upper = np.asarray(cmd.upper_targets, dtype=float)
             if self._pack_upper is not None:   # saturated at the DBC's +-3.2767 rad
-                self._send_packed(self._pack_upper, fb_tick, *self._upper.tolist())
+                if np.isnan(self._upper).any():    # not sent: the Atmega holds the last targets
+                    self._nan_command("upper-body target", tick)
+                else:
+                    self._send_packed(self._pack_upper, fb_tick, *self._upper.tolist())
             else:
                 tgt = dict(zip(self._target, _clip_list(self._upper, 3.2767)))
                 tgt["Tick"] = fb_tick
@@ -221,6 +230,12 @@ class Pc104Node:
                 tel["Tick"] = fb_tick
                 self._send("Pc104Telemetry", _clip_to_limits(self._tel_limits, tel))
             self._send_status(fb_tick)
+
+    def _nan_command(self, what: str, tick: int) -> None:
+        if not self._nan_warned:
+            log.warning("tick %d: controller gave a nan %s: motors disabled / target not sent "
+                        "(warned once)", tick, what)
+            self._nan_warned = True
 
     def _send_status(self, tick: int) -> None:
         stale = self._stale() if self.node_mode != MODE_INIT else ()
