@@ -71,8 +71,18 @@ def walk_pid_gains() -> PidGains:
     foot unloads the stored torsion lets go as a yaw slip of the feet. In-process, 4 Table 1
     steps: plant-measured yaw moment peak (20 ms mean) 6540 -> 2700 kg cm^2/s^2 with arm swing,
     5300 -> 3250 without. The quasi-static feedforward (plan.tau_ff) carries the gravity load
-    the integral would otherwise learn."""
-    return PidGains(kd=1.0, ki=0.0)
+    the integral would otherwise learn.
+
+    The roll joints (hip and ankle) get twice the stiffness: in single support they carry the
+    body's lateral load, and at the default kp the stance hip roll fell 10-15 mrad behind the
+    plan (the quasi-static feedforward misses the sway's dynamics), the pelvis rolled ~0.8 deg
+    toward the swing side, and the swing sole, ~2 mm low, touched down ~60 ms early while still
+    moving forward at ~10 cm/s: a yaw impulse at every landing. In-process yaw scenario, 20 ms-mean
+    ground yaw peak with arm swing, seeds 0-2: 1116, 1184, 1012 -> 959, 1079, 898 kg cm^2/s^2
+    (x3 gave no more; all twelve joints x2 made it worse, 1466)."""
+    kp = np.full(len(LEG_JOINTS), PidGains.kp)
+    kp[[i for i, n in enumerate(LEG_JOINTS) if n.endswith("Roll")]] *= 2.0
+    return PidGains(kp=kp, kd=1.0, ki=0.0)
 
 
 def hip_pendulum(model: RobotModel, leg_q: np.ndarray) -> PendulumParams:
