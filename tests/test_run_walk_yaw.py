@@ -45,9 +45,9 @@ def test_planned_yaw_moment_with_arm_swing_is_at_most_a_fifth_of_without(yaw_run
 def test_arm_swing_lowers_the_yaw_moment_the_plant_measures(yaw_runs):
     """Judged on the 20 ms moving average of the plant's ground yaw moment (tools/run_metrics.
     yaw_metrics says why); the unfiltered peak is reported beside it. The issue's target is 1/4;
-    reached here (lockstep, embedded bus, 4 Table 1 steps): 0.40 (1103 / 2762, with the plant's
-    rotor momentum correction, the arms' servo lead and rate limit), down from 0.55 and 0.92
-    before. What is left: the touch-down impulses and the legs' point-mass yaw about the real
+    reached here (lockstep, embedded bus, 4 Table 1 steps): 0.37 (980 / 2615, with the plant's
+    rotor momentum correction, the arms' servo lead and rate limit, stiffer roll joints), down
+    from 0.55 and 0.92 before. What is left: the touch-down impulses and the legs' point-mass yaw about the real
     ZMP running ~1.3x the plan's (the joints track the plan to a few mrad)."""
     swing, noswing = yaw_runs
     for m in yaw_runs:
