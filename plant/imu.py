@@ -53,14 +53,19 @@ class Imu:
         gr, ar = p.gyro_range, p.accel_range
         gb, ab = self._gyro_bias, self._accel_bias
         gn, an = p.gyro_noise, p.accel_noise
-        g, f = [0.0] * 3, [0.0] * 3
-        for j in range(3):                             # torso axis j = column j of R: R^T x
-            r0, r1, r2 = m[j], m[3 + j], m[6 + j]
-            gj = r0 * w0 + r1 * w1 + r2 * w2 + gb[j] + gn * n[j]
-            fj = r0 * a0 + r1 * a1 + r2 * a2 + ab[j] + an * n[3 + j]
-            g[j] = -gr if gj < -gr else (gr if gj > gr else gj)
-            f[j] = -ar if fj < -ar else (ar if fj > ar else fj)
-        self._g, self._f = g, f
+        m0, m1, m2, m3, m4, m5, m6, m7, m8 = m
+        ngr, nar = -gr, -ar
+        # torso axis j = column j of R: R^T x (unrolled: the same operations in the same order)
+        g0 = m0 * w0 + m3 * w1 + m6 * w2 + gb[0] + gn * n[0]
+        g1 = m1 * w0 + m4 * w1 + m7 * w2 + gb[1] + gn * n[1]
+        g2 = m2 * w0 + m5 * w1 + m8 * w2 + gb[2] + gn * n[2]
+        f0 = m0 * a0 + m3 * a1 + m6 * a2 + ab[0] + an * n[3]
+        f1 = m1 * a0 + m4 * a1 + m7 * a2 + ab[1] + an * n[4]
+        f2 = m2 * a0 + m5 * a1 + m8 * a2 + ab[2] + an * n[5]
+        self._g = [ngr if g0 < ngr else (gr if g0 > gr else g0), ngr if g1 < ngr else (gr if g1 > gr else g1),
+                   ngr if g2 < ngr else (gr if g2 > gr else g2)]
+        self._f = [nar if f0 < nar else (ar if f0 > ar else f0), nar if f1 < nar else (ar if f1 > ar else f1),
+                   nar if f2 < nar else (ar if f2 > ar else f2)]
 
     @property
     def gyro(self) -> np.ndarray:

@@ -152,10 +152,10 @@ class RateMonitor:
 
     def end_of_period(self, tick: int) -> None:
         """Count a missing period if iteration `tick` closes one without its frame; trip the watchdog."""
-        if not self.is_due(tick):
+        if tick < 1 or (tick - 1 - self.phase) % self.period_ticks:    # is_due(tick), inline
             return
         if self.armed:
-            got = self.has_due(tick) if self.by_stamp else self._new_this_period
+            got = self.last_stamp >= tick - 1 if self.by_stamp else self._new_this_period   # has_due
             if not got:
                 self.counters.missing += 1
                 self.consecutive_missing += 1
