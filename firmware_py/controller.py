@@ -33,7 +33,7 @@ class Sensors:
 class Command:
     """What the controller wants on the bus this tick."""
 
-    duty: np.ndarray                        # (12,) PWM duty, -1..1
+    duty: np.ndarray | list[float]          # (12,) PWM duty, -1..1 (a list of floats is fine: the node packs it)
     upper_targets: np.ndarray               # (16,) rad, sent to the Atmega every 20 ms
     enable: bool = True                     # False opens the H-bridges (coast)
     telemetry: dict[str, float] = field(default_factory=dict)   # Pc104Telemetry signals
