@@ -330,7 +330,10 @@ class Pc104Node:
                         e[0] >= pending and f[0] >= pending and i[0] >= pending:
                     self._complete(pending, clock, timed_out=False)
                     pending = None
-                elif monotonic() - pending_since > self.feedback_timeout_s:
+                elif frame is None and monotonic() - pending_since > self.feedback_timeout_s:
+                    # judged only once the queue is empty (the last recv timed out): after a stall
+                    # of this process the feedback is already queued, and answering from the last
+                    # values would break lockstep determinism for nothing
                     self._complete(pending, clock, timed_out=True)
                     pending = None
             frame = self.bus.recv(timeout=recv_timeout)
