@@ -122,6 +122,31 @@ def test_pc104_goes_safe_on_stale_fsr_and_recovers(pc104):
     assert got["Pc104Status"]["StaleFsr"] == 0
 
 
+def test_pc104_does_not_time_out_on_feedback_queued_while_it_was_descheduled(pc104):
+    """A stall of the node's own process (a busy or stalled host) longer than the feedback
+    timeout, between two feedback frames that are both already queued, must not count as lost
+    feedback: answering from the last values would make lockstep runs differ from run to run."""
+    node, plant = pc104
+    for k in range(3):
+        _feedback(plant, k, q=0.1)
+        _collect(plant, "DcMotorCmd", k)
+    real_recv = node.bus.recv
+    stalled = []
+
+    def recv(timeout=None):
+        frame = real_recv(timeout)
+        if frame is not None and not stalled and CODEC.decode(frame)[0] == "EncoderFeedback":
+            stalled.append(True)
+            time.sleep(3 * node.feedback_timeout_s)   # descheduled with the rest queued
+        return frame
+
+    node.bus.recv = recv
+    _feedback(plant, 3, q=0.3)
+    cmd = _collect(plant, "DcMotorCmd", 3)["DcMotorCmd"]
+    assert stalled and node.feedback_timeouts == 0
+    assert cmd["DutyLHipYaw"] == pytest.approx(-0.6, abs=1e-3)    # from this tick's encoders
+
+
 def test_pc104_counts_malformed_and_unknown_frames_and_keeps_answering(pc104):
     node, plant = pc104
     plant.send(can.Message(arbitration_id=0x7AB, data=b"\x01\x02", is_extended_id=False))      # unknown
