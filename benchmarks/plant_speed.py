@@ -17,13 +17,14 @@ machine is shared, so expect noise and quote p50/p99, not the max.
 
 The lockstep real-time factor (plant node against a minimal responder over the embedded bus):
 lockstep_rtf() below; --lockstep-log runs it with the per-tick ground-truth log, as `hurohil run`.
-Figures (2026-12-14, this 2-core VM under other sessions' load, load average 3-6; base e445643,
-old plant node vs the one after this date's node work, same physics, runs alternated, 2 x 3 runs):
-without the log, plant CPU 511-543 -> 479-567 us/tick, lockstep 1.6-1.8x -> 1.6-2.0x (noise as
-large as the change: the node's own per-tick work fell ~10-20 us); with the per-tick log, plant
-CPU 614-663 -> 517-553 us/tick and tick p50 minus physics step p50 191-207 -> 145-155 us,
-lockstep 1.2-1.6x -> 1.7-1.9x. Still missing the 3x target: the physics tick itself (PyBullet's
-step + World.read + the models, ~290-330 us here) leaves 1 ms / 3 = 333 us no room.
+Figures (2026-12-14, this 2-core VM under other sessions' load, load average 2-6; the plant node
+before and after that day's node work on the same tree and physics, runs alternated, medians):
+lockstep without the log: plant CPU 580-589 -> 478-504 us/tick, tick p50 minus physics-step p50
+104-107 -> 80-85 us, rtf at the p50 tick 1.87 -> 2.1-2.2x; with the per-tick log: tick minus step
+189-190 -> 140-166 us. `hurohil run yaw` (3 runs each): plant CPU median 674 -> 600 us/tick,
+tick minus step 200 -> 161 us. The 3x target is out of reach of the node alone: the physics
+tick (PyBullet's step + World.read + the models) is ~350 us here since the rotor-momentum
+correction (World.read ~105 us), i.e. above 1 ms / 3 by itself.
 """
 from __future__ import annotations
 
