@@ -482,6 +482,10 @@ class PlantNode:
         while owed and not self._stop.is_set():
             now = time.monotonic_ns()
             if now >= deadline:
+                self._drain(k)                 # a stall of this process: what is queued is not late
+                owed = self._owed(k)
+                if not owed:
+                    break
                 for node in owed:
                     p = self.presence[node]
                     p.present = False
