@@ -16,6 +16,11 @@ process. Printed per tree: median / min CPU per tick (process CPU from the first
 to the loop's end, as metrics.json's cpu_per_tick_us), the ratio to the first tree, and whether
 the frames sent equal the trace's (Pc104Status left out: it carries the loop time). The
 machine is shared: quote medians.
+
+Measured 2026-12-14 (3 repeats, load ~2): tilt-board 259 -> 154 us/tick, yaw 236 -> 139 us/tick
+against the tree before the float/packer rework (e445643), same frames. The same code in the
+whole stack costs ~1.5-2x this (cold caches, steal, and ~100 us of bus receive/send per tick):
+metrics.json cpu_per_tick_us.pc104, medians of 3 A/B runs, tilt-board 436 -> 309, yaw 416 -> 318.
 """
 from __future__ import annotations
 
