@@ -563,57 +563,59 @@ class World:
         base = [self.torso, *self.feet]
         self._read_links = base + [li for li in links if li not in base]
         slot = {li: k for k, li in enumerate(self._read_links)}
-        # (slot of the link's state in read()'s getLinkStates answer, parent link, terms)
-        self._rotor = [(slot[li], self.parent_link[li], terms[li]) for li in links]
-        self._rotor_parent = [self.parent_link[li] for li in links for _ in terms[li]]   # per term
-        self._rotor_h: list | None = None          # (k, axis) per term at the last read
-        self._rotor_beta = min(1.0, self.dt / ROTOR_FILTER_S)
-        self._rotor_out = {p: [0.0, 0.0, 0.0] for p in self._rotor_parent}   # filtered torques
+        parents = sorted({self.parent_link[li] for li in links})
+        self._rotor_out = {p: [0.0, 0.0, 0.0] for p in parents}     # filtered torque per parent
+        acc = {p: [0.0, 0.0, 0.0] for p in parents}                  # this read's raw torque
+        self._rotor_acc = list(acc.values())
+        self._rotor_pairs = [(self._rotor_out[p], acc[p]) for p in parents]
         self._rotor_items = list(self._rotor_out.items())
+        # per term: (slot of its link's state in read()'s getLinkStates answer, axis column,
+        # armature, act_idx position or -1, signed J_r N, its parent's accumulator)
+        self._rotor_terms = [(slot[li], col, arm, pos, sign * real, acc[self.parent_link[li]])
+                             for li in links for col, sign, arm, pos, real in terms[li]]
+        self._rotor_k = [0.0] * len(self._rotor_terms)               # k of each term at the last read
+        self._rotor_primed = False                 # False until a read has set _rotor_k (no rate yet)
+        self._rotor_beta = min(1.0, self.dt / ROTOR_FILTER_S)
         self.rotor_torques: list = []              # (parent link, world torque N m) for the next step
 
     def _rotor_update(self, states) -> None:
         """Fictitious rotor momentum at this read and the parent torques that remove its rate."""
         qd = self.qd_sim
-        hs = []
-        for slot, _parent, terms in self._rotor:
-            s = states[slot]
-            x, y, z, w = s[1]
-            wx, wy, wz = s[7]
-            for col, sign, arm, pos, real in terms:
-                if col == 0:        # the link's x, y or z axis in the world: a column of R(q)
-                    ux, uy, uz = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
-                elif col == 1:
-                    ux, uy, uz = 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)
-                else:
-                    ux, uy, uz = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
-                k = arm * (wx * ux + wy * uy + wz * uz)
-                if pos >= 0:
-                    k -= real * sign * qd[pos]
-                hs.append((k, ux, uy, uz))
-        prev = self._rotor_h
-        self._rotor_h = hs
-        if prev is None:
+        ks = self._rotor_k
+        first = not self._rotor_primed
+        inv = 1.0 / self.dt
+        b = self._rotor_beta
+        for f in self._rotor_acc:
+            f[0] = f[1] = f[2] = 0.0
+        slot_now = -1
+        for i, (slot, col, arm, pos, real, acc) in enumerate(self._rotor_terms):
+            if slot != slot_now:
+                s = states[slot]
+                x, y, z, w = s[1]
+                wx, wy, wz = s[7]
+                slot_now = slot
+            if col == 0:        # the link's x, y or z axis in the world: a column of R(q)
+                ux, uy, uz = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
+            elif col == 1:
+                ux, uy, uz = 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)
+            else:
+                ux, uy, uz = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+            k = arm * (wx * ux + wy * uy + wz * uz)
+            if pos >= 0:
+                k -= real * qd[pos]
+            dk = (k - ks[i]) * inv
+            ks[i] = k
+            acc[0] += dk * ux
+            acc[1] += dk * uy
+            acc[2] += dk * uz
+        self._rotor_primed = True
+        if first:
             for f in self._rotor_out.values():
                 f[0] = f[1] = f[2] = 0.0
             self.rotor_torques = []
             return
-        inv = 1.0 / self.dt
-        acc: dict[int, list] = {}
-        for parent, (k, ux, uy, uz), p in zip(self._rotor_parent, hs, prev):
-            dk = (k - p[0]) * inv
-            t = acc.get(parent)
-            if t is None:
-                acc[parent] = [dk * ux, dk * uy, dk * uz]
-            else:
-                t[0] += dk * ux
-                t[1] += dk * uy
-                t[2] += dk * uz
         # first-order low-pass (ROTOR_FILTER_S): the explicit correction is a feedback loop
-        b = self._rotor_beta
-        out = self._rotor_out
-        for parent, t in acc.items():
-            f = out[parent]
+        for f, t in self._rotor_pairs:
             f[0] += b * (t[0] - f[0])
             f[1] += b * (t[1] - f[1])
             f[2] += b * (t[2] - f[2])
@@ -635,7 +637,7 @@ class World:
             if n in self.kinematic:
                 continue
             pb.resetJointState(self.robot, self.joint_index[n], q, 0.0, physicsClientId=c)
-        self._rotor_h = None                   # a teleport is not a momentum change
+        self._rotor_primed = False             # a teleport is not a momentum change
         self.read()                            # the sampled state follows the teleport
 
     @property
@@ -663,7 +665,7 @@ class World:
         ls = pb.getLinkStates(robot, self._read_links, computeLinkVelocity=1, physicsClientId=c)
         self.torso_state = ls[0]
         self.foot_states = ls[1:3]
-        if self._rotor:
+        if self._rotor_terms:
             self._rotor_update(ls)
         if len(self.ground_ids) == 1:
             cps = pb.getContactPoints(robot, self.ground_ids[0], physicsClientId=c)
