@@ -1,11 +1,14 @@
 """Real-time tilt-board: deadline misses per message, printed with what the plant costs per tick.
 
 Why a benchmark and not a test: whether a 10 s wall-clock run misses under 1 % of its deadlines
-depends on this machine's speed and load. Issue 4 asks for < 1 %; on this 2-core VM (2026-12-14,
-12-27 % hypervisor steal) the processes need about 1.5 ms of CPU per 1 ms tick (metrics.json
-cpu_per_tick_us: plant ~700 us with PyBullet's step ~150-380 us, PC104 ~520, recorder ~170,
-Atmega ~95), so the plant overruns and catches up and the DcMotorCmd misses follow from that
-(10 s: 12.2 %; the firmware tasks, released by SimTick, report 0 misses; ServoPulse 0.2 %).
+depends on this machine's speed and load. Issue 4 asks for < 1 %. On this 2-core VM
+(2026-12-14 afternoon, hypervisor steal coming and going in bursts of 15-40 %) five runs of the
+same code gave DcMotorCmd 0.63, 1.76, 3.33, 21 and 43 % (ServoPulse 0-1.6 %, the firmware tasks,
+released by SimTick, 0): the processes need ~1.1 ms of CPU per 1 ms tick (metrics.json
+cpu_per_tick_us: plant ~650 with its physics step p50 ~415 us when it sleeps between ticks,
+PC104 ~310, recorder ~86, Atmega ~60), and when the VM stalls the plant overruns, catches up,
+and the commands of the caught-up periods count as missing. A plant that spins to its deadline
+instead of sleeping (tried: 0.39-21 %, step p50 354-393 us) did not change that picture.
 Run from the repo root:  python benchmarks/realtime_misses.py [--duration 10]
 """
 from __future__ import annotations
