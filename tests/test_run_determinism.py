@@ -48,6 +48,20 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
+def _running(pid: int, wait_s: float = 20.0) -> bool:
+    """Wait until the node follows the plant's ticks: it switches to SCHED_FIFO then (when
+    permitted; otherwise give it wait_s to get there)."""
+    end = time.monotonic() + wait_s
+    while time.monotonic() < end:
+        try:
+            if os.sched_getscheduler(pid) == os.SCHED_FIFO:
+                return True
+        except OSError:
+            return False
+        time.sleep(0.02)
+    return True
+
+
 def _run(out: Path, stall_node: str | None = None) -> dict[str, np.ndarray]:
     channel = f"det-{uuid.uuid4().hex[:8]}"
     cmd = [sys.executable, "-m", "tools.cli", "run", "tilt-board", "--duration", "4", "--out", str(out),
@@ -60,8 +74,8 @@ def _run(out: Path, stall_node: str | None = None) -> dict[str, np.ndarray]:
             while time.monotonic() < deadline and proc.poll() is None:
                 pids = _pids_with("firmware", "--node", stall_node)
                 pids = [p for p in pids if _cmdline(p) and channel in _cmdline(p)]
-                if pids and (out / "plant.log").exists():
-                    time.sleep(1.0)
+                if pids and _running(pids[0]):
+                    time.sleep(0.3)
                     for _ in range(8):              # stopped for 0.15 s (> the PC104's 50 ms feedback
                         if proc.poll() is not None:   # timeout, < the plant's 0.5 s) every 0.4 s
                             break
