@@ -517,19 +517,24 @@ class World:
         mx, my, pad, zcap = self._pads[k]
         return (o[0], o[1], o[2], m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8], zcap, mx, my, pad)
 
-    def _set_inertia(self, armature: dict[str, float]) -> None:
-        """Add the reflected rotor inertia (see the module docstring); masses are in the URDF."""
-        c = self.cid
-        arm_by_link: dict[int, np.ndarray] = {}
+    def _armature_links(self, armature: dict[str, float]):
+        """Where the reflected rotor inertia of each simulated joint sits: (link, joint name, joint
+        index, armature kg m^2, own) for the child link (own) and, for PARENT_SHARE_JOINTS, the
+        parent link too (the pelvis side's share: see the module docstring)."""
         for jname, j_arm in armature.items():
             if jname in self.kinematic:
                 continue                       # frozen: no joint, no rotor moving against it
             j = self.joint_index[jname]
-            a = np.abs(np.array(self.axis[j])) * float(j_arm)
-            arm_by_link[j] = arm_by_link.get(j, 0.0) + a
-            if jname.endswith(PARENT_SHARE_JOINTS):   # the pelvis side's share: see the module docstring
-                parent = self.parent_link[j]
-                arm_by_link[parent] = arm_by_link.get(parent, 0.0) + a
+            yield j, jname, j, float(j_arm), True
+            if jname.endswith(PARENT_SHARE_JOINTS):
+                yield self.parent_link[j], jname, j, float(j_arm), False
+
+    def _set_inertia(self, armature: dict[str, float]) -> None:
+        """Add the reflected rotor inertia (see the module docstring); masses are in the URDF."""
+        c = self.cid
+        arm_by_link: dict[int, np.ndarray] = {}
+        for li, _name, j, j_arm, _own in self._armature_links(armature):
+            arm_by_link[li] = arm_by_link.get(li, 0.0) + np.abs(np.array(self.axis[j])) * j_arm
         for li, a in arm_by_link.items():
             info = pb.getDynamicsInfo(self.robot, li, physicsClientId=c)
             if not np.allclose(info[4], (0, 0, 0, 1)):
@@ -538,25 +543,22 @@ class World:
                               physicsClientId=c)
 
     def _rotor_setup(self, armature: dict[str, float], gear: dict[str, float], on: bool) -> None:
-        """Per link carrying the armature of a geared joint (those in `gear`): its parent and the
-        terms of its fictitious momentum: (column of the link rotation that is the joint axis,
-        axis sign, armature kg m^2, the joint's act_idx position or -1 for a parent share,
-        J_r N = armature / N for the real rotor's own momentum)."""
+        """The terms of the armature's fictitious momentum, for the geared joints (those in
+        `gear`), wherever _armature_links put their inertia, and the parent links they react on."""
         terms: dict[int, list] = {}
         act_pos = {j: i for i, j in enumerate(self.act_idx)}
-        for jname, n in (gear.items() if on else ()):
-            j_arm = float(armature.get(jname, 0.0))
-            if jname in self.kinematic or j_arm <= 0 or n <= 0:
+        geared = {n: g for n, g in gear.items() if g > 0} if on else {}
+        for li, jname, j, j_arm, own in self._armature_links({n: armature.get(n, 0.0) for n in geared}):
+            if j_arm <= 0:
                 continue
-            j = self.joint_index[jname]
             ax = self.axis[j]
-            col = max(range(3), key=lambda i: abs(ax[i]))
             if sorted(abs(v) for v in ax) != [0.0, 0.0, 1.0]:
                 raise RuntimeError(f"joint {jname}: the rotor correction needs an axis along x, y or z")
+            col = max(range(3), key=lambda i: abs(ax[i]))
             sign = 1.0 if ax[col] > 0 else -1.0
-            terms.setdefault(j, []).append((col, sign, j_arm, act_pos[j], j_arm / float(n)))
-            if jname.endswith(PARENT_SHARE_JOINTS):
-                terms.setdefault(self.parent_link[j], []).append((col, sign, j_arm, -1, 0.0))
+            # (axis column, axis sign, armature, act_idx position or -1, J_r N for the real rotor)
+            terms.setdefault(li, []).append((col, sign, j_arm, act_pos[j], j_arm / float(geared[jname]))
+                                            if own else (col, sign, j_arm, -1, 0.0))
         links = sorted(terms)
         if any(li < 0 for li in links):
             raise RuntimeError("armature on the base link: it has no parent to react on")
@@ -564,11 +566,10 @@ class World:
         self._read_links = base + [li for li in links if li not in base]
         slot = {li: k for k, li in enumerate(self._read_links)}
         parents = sorted({self.parent_link[li] for li in links})
-        self._rotor_out = {p: [0.0, 0.0, 0.0] for p in parents}     # filtered torque per parent
+        out = {p: [0.0, 0.0, 0.0] for p in parents}                  # filtered torque per parent
         acc = {p: [0.0, 0.0, 0.0] for p in parents}                  # this read's raw torque
-        self._rotor_acc = list(acc.values())
-        self._rotor_pairs = [(self._rotor_out[p], acc[p]) for p in parents]
-        self._rotor_items = list(self._rotor_out.items())
+        self._rotor_pairs = [(out[p], acc[p]) for p in parents]
+        self._rotor_items = list(out.items())
         # per term: (slot of its link's state in read()'s getLinkStates answer, axis column,
         # armature, act_idx position or -1, signed J_r N, its parent's accumulator)
         self._rotor_terms = [(slot[li], col, arm, pos, sign * real, acc[self.parent_link[li]])
@@ -585,8 +586,8 @@ class World:
         first = not self._rotor_primed
         inv = 1.0 / self.dt
         b = self._rotor_beta
-        for f in self._rotor_acc:
-            f[0] = f[1] = f[2] = 0.0
+        for _f, t in self._rotor_pairs:
+            t[0] = t[1] = t[2] = 0.0
         slot_now = -1
         for i, (slot, col, arm, pos, real, acc) in enumerate(self._rotor_terms):
             if slot != slot_now:
@@ -610,7 +611,7 @@ class World:
             acc[2] += dk * uz
         self._rotor_primed = True
         if first:
-            for f in self._rotor_out.values():
+            for f, _t in self._rotor_pairs:
                 f[0] = f[1] = f[2] = 0.0
             self.rotor_torques = []
             return
