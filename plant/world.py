@@ -52,7 +52,9 @@ Choices (DESIGN section 5):
   in-process seed 0, without arm swing 3133 -> 2801, with (and the arms' lead, gait.plan_walk)
   1885 -> 1228; floating free, the links' momentum less the armature's stays within 0.3x of
   the armature's swing (tests/test_plant_world.py). Cost: +45-65 us a tick (10 more link
-  states, 16 terms, 11 external torques), physics tick thread CPU ~286 -> ~350 us here.
+  states, 16 terms, 11 external torques), physics tick thread CPU ~286 -> ~350 us here; the
+  11 external torques are now one base torque plus joint torques (the same generalized force,
+  plant/rotor.py; figures at the end).
 - Fixed links merged (the speed fix, issue 3). The 8 FSR pad spheres and the l_foot/r_foot plates
   hang on fixed joints under the ankle-roll links; as separate links they were 10 of the 38
   links of the multibody, and the cost of a step is mostly the contact constraint setup
@@ -149,6 +151,17 @@ Choices (DESIGN section 5):
   the 8 pad spheres (3 rows each) are most of the step; the 24 joint-limit constraints and
   zero-force motors are sorted every step (~4 %); the Python per tick is ~120 us of which
   PyBullet's own query/command calls are ~40.
+- The rotor correction's reactions as joint torques (plant/rotor.py, issue 3, 2026-12-14): a
+  torque T on link L is T on the floating base plus u_j . T on each joint from the base to L, so
+  the 11 parent torques are one applyExternalTorque on the base and 10 joint torques added to
+  the motor torques World.step sends (apply_torques now only stores them). Checked from saved
+  states: one step gives the velocities of the 11-call version to 2e-16 rad/s (test). That
+  needed fresh link frames: PyBullet's cached frames (getLinkStates computeForwardKinematics=0)
+  are those from before the step's position update, one tick old (1e-3 rad here at 0.5 rad/s
+  joint rates; the rates it derives from them 1e-6-1e-5 off), and with them the joint-torque
+  form differed by 1e-4..1.5e-3 of the correction's one-step effect. So World.read asks for
+  computeForwardKinematics=1 (+1.5 us): the IMU, the pad/sole frames and the correction now
+  see the state after the step (before: the attitude one tick behind the rates).
 - Measured and NOT used (no gain here): enableConeFriction=0 (181 us), numSolverIterations 10
   or 200 (175 / 172 us: the solver stops on its residual, the setup is the cost),
   deterministicOverlappingPairs=0 (184 us), a box floor instead of the plane (183 us).
@@ -168,6 +181,7 @@ import numpy as np
 import pybullet as pb
 
 import hsrv_description
+from plant.rotor import compile_update
 
 GRAVITY = 9.81
 PARENT_SHARE_JOINTS = ("HipRoll", "HipPitch")  # also give their armature to the parent link
@@ -544,83 +558,87 @@ class World:
 
     def _rotor_setup(self, armature: dict[str, float], gear: dict[str, float], on: bool) -> None:
         """The terms of the armature's fictitious momentum, for the geared joints (those in
-        `gear`), wherever _armature_links put their inertia, and the parent links they react on."""
+        `gear`), wherever _armature_links put their inertia, the parent links they react on, and
+        the joints that carry those reactions (plant/rotor.py: one base torque plus joint torques
+        instead of one external torque per parent); compiles the per-read update."""
         terms: dict[int, list] = {}
         act_pos = {j: i for i, j in enumerate(self.act_idx)}
         geared = {n: g for n, g in gear.items() if g > 0} if on else {}
+
+        def column(j: int, what: str) -> tuple[int, float]:
+            ax = self.axis[j]
+            if sorted(abs(v) for v in ax) != [0.0, 0.0, 1.0]:
+                raise RuntimeError(f"joint {what}: the rotor correction needs an axis along x, y or z")
+            col = max(range(3), key=lambda i: abs(ax[i]))
+            return col, 1.0 if ax[col] > 0 else -1.0
+
         for li, jname, j, j_arm, own in self._armature_links({n: armature.get(n, 0.0) for n in geared}):
             if j_arm <= 0:
                 continue
-            ax = self.axis[j]
-            if sorted(abs(v) for v in ax) != [0.0, 0.0, 1.0]:
-                raise RuntimeError(f"joint {jname}: the rotor correction needs an axis along x, y or z")
-            col = max(range(3), key=lambda i: abs(ax[i]))
-            sign = 1.0 if ax[col] > 0 else -1.0
+            col, sign = column(j, jname)
             # (axis column, axis sign, armature, act_idx position or -1, J_r N for the real rotor)
             terms.setdefault(li, []).append((col, sign, j_arm, act_pos[j], j_arm / float(geared[jname]))
                                             if own else (col, sign, j_arm, -1, 0.0))
         links = sorted(terms)
         if any(li < 0 for li in links):
             raise RuntimeError("armature on the base link: it has no parent to react on")
-        base = [self.torso, *self.feet]
-        self._read_links = base + [li for li in links if li not in base]
-        slot = {li: k for k, li in enumerate(self._read_links)}
         parents = sorted({self.parent_link[li] for li in links})
-        out = {p: [0.0, 0.0, 0.0] for p in parents}                  # filtered torque per parent
-        acc = {p: [0.0, 0.0, 0.0] for p in parents}                  # this read's raw torque
-        self._rotor_pairs = [(out[p], acc[p]) for p in parents]
-        self._rotor_items = list(out.items())
+        # the joints from the base to each parent link (a link's index is that of its joint)
+        path: set[int] = set()
+        for p in parents:
+            while p >= 0:
+                path.add(p)
+                p = self.parent_link[p]
+        if not path <= set(act_pos):
+            raise RuntimeError("the rotor correction's reaction path crosses a joint that is not simulated")
+        base = [self.torso, *self.feet]
+        extra = [li for li in links if li not in base]
+        extra += [j for j in sorted(path) if j not in base and j not in extra]
+        self._read_links = base + extra
+        slot = {li: k for k, li in enumerate(self._read_links)}
+        pidx = {p: i for i, p in enumerate(parents)}
+        self._rotor_parents = parents
         # per term: (slot of its link's state in read()'s getLinkStates answer, axis column,
-        # armature, act_idx position or -1, signed J_r N, its parent's accumulator)
-        self._rotor_terms = [(slot[li], col, arm, pos, sign * real, acc[self.parent_link[li]])
+        # armature, act_idx position or -1, signed J_r N, index of its parent)
+        self._rotor_terms = [(slot[li], col, arm, pos, sign * real, pidx[self.parent_link[li]])
                              for li in links for col, sign, arm, pos, real in terms[li]]
+
+        def depth(j: int) -> int:
+            return 0 if j < 0 else 1 + depth(self.parent_link[j])
+
+        order = sorted(path, key=lambda j: (-depth(j), j))          # deepest first
+        at = {j: n for n, j in enumerate(order)}
+        proj = []
+        for j in order:
+            col, sign = column(j, str(j))
+            proj.append((act_pos[j], slot[j], col, sign, pidx.get(j, -1),
+                         tuple(at[c] for c in order if self.parent_link[c] == j)))
+        self._rotor_proj = (self._rotor_terms, len(parents), proj, pidx.get(-1, -1),
+                            tuple(at[c] for c in order if self.parent_link[c] == -1), self.dt,
+                            min(1.0, self.dt / ROTOR_FILTER_S))
+        self._rotor_fn = compile_update(*self._rotor_proj) if self._rotor_terms else None
         self._rotor_k = [0.0] * len(self._rotor_terms)               # k of each term at the last read
+        self._rotor_f = [0.0] * (3 * len(parents))                   # filtered torque per parent
+        self._rotor_q = [0.0] * self.n_act                           # their joint-torque part
+        self._rotor_b = [0.0, 0.0, 0.0]                              # ... and the base torque
         self._rotor_primed = False                 # False until a read has set _rotor_k (no rate yet)
-        self._rotor_beta = min(1.0, self.dt / ROTOR_FILTER_S)
-        self.rotor_torques: list = []              # (parent link, world torque N m) for the next step
+        self._rotor_on = False                     # torques to apply at the next step
+        self._tau: list | None = None              # apply_torques' joint torques for the next step
+
+    @property
+    def rotor_torques(self) -> list[tuple[int, list[float]]]:
+        """(parent link, filtered reaction torque N m, world) the next step applies (as one base
+        torque and joint torques, plant/rotor.py); [] before the correction has a rate."""
+        if not self._rotor_on:
+            return []
+        f = self._rotor_f
+        return [(p, f[3 * i:3 * i + 3]) for i, p in enumerate(self._rotor_parents)]
 
     def _rotor_update(self, states) -> None:
-        """Fictitious rotor momentum at this read and the parent torques that remove its rate."""
-        qd = self.qd_sim
-        ks = self._rotor_k
-        first = not self._rotor_primed
-        inv = 1.0 / self.dt
-        b = self._rotor_beta
-        for _f, t in self._rotor_pairs:
-            t[0] = t[1] = t[2] = 0.0
-        slot_now = -1
-        for i, (slot, col, arm, pos, real, acc) in enumerate(self._rotor_terms):
-            if slot != slot_now:
-                s = states[slot]
-                x, y, z, w = s[1]
-                wx, wy, wz = s[7]
-                slot_now = slot
-            if col == 0:        # the link's x, y or z axis in the world: a column of R(q)
-                ux, uy, uz = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
-            elif col == 1:
-                ux, uy, uz = 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)
-            else:
-                ux, uy, uz = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
-            k = arm * (wx * ux + wy * uy + wz * uz)
-            if pos >= 0:
-                k -= real * qd[pos]
-            dk = (k - ks[i]) * inv
-            ks[i] = k
-            acc[0] += dk * ux
-            acc[1] += dk * uy
-            acc[2] += dk * uz
+        """Fictitious rotor momentum at this read and the torques that remove its rate."""
+        self._rotor_on = self._rotor_fn(states, self.qd_sim, self._rotor_k, self._rotor_f,
+                                        self._rotor_q, self._rotor_b, not self._rotor_primed)
         self._rotor_primed = True
-        if first:
-            for f, _t in self._rotor_pairs:
-                f[0] = f[1] = f[2] = 0.0
-            self.rotor_torques = []
-            return
-        # first-order low-pass (ROTOR_FILTER_S): the explicit correction is a feedback loop
-        for f, t in self._rotor_pairs:
-            f[0] += b * (t[0] - f[0])
-            f[1] += b * (t[1] - f[1])
-            f[2] += b * (t[2] - f[2])
-        self.rotor_torques = self._rotor_items
 
     def add_ground(self, body: int) -> None:
         """Register a body the robot stands on (contacts with it are the ground reaction)."""
@@ -663,7 +681,11 @@ class World:
                 qd.insert(i, w)
         self.q_list, self.qd_list = q, qd
         self._q = self._qd = self._pad_f = None
-        ls = pb.getLinkStates(robot, self._read_links, computeLinkVelocity=1, physicsClientId=c)
+        # computeForwardKinematics: PyBullet's cached link frames are those before the step's
+        # position update (one tick old, ~1e-3 rad at the gait's rates); the rotor correction's
+        # joint torques need the frames the next step applies them in (plant/rotor.py)
+        ls = pb.getLinkStates(robot, self._read_links, computeLinkVelocity=1, computeForwardKinematics=1,
+                              physicsClientId=c)
         self.torso_state = ls[0]
         self.foot_states = ls[1:3]
         if self._rotor_terms:
@@ -730,15 +752,20 @@ class World:
 
     def apply_torques(self, tau) -> None:
         """Joint torques (N m, array or list) for the simulated joints (act_idx: 12 legs, then the
-        upper-body servos that are not kinematic), for the next step only."""
-        pb.setJointMotorControlArray(self.robot, self.act_idx, pb.TORQUE_CONTROL,
-                                     forces=tau.tolist() if isinstance(tau, np.ndarray) else tau,
-                                     physicsClientId=self.cid)
+        upper-body servos that are not kinematic), for the next step only (sent by step())."""
+        self._tau = tau.tolist() if isinstance(tau, np.ndarray) else tau
 
     def step(self) -> None:
+        """Send the joint torques (plus the rotor correction's) and step 1 dt."""
         c, robot = self.cid, self.robot
-        for parent, t in self.rotor_torques:
-            pb.applyExternalTorque(robot, parent, t, pb.WORLD_FRAME, physicsClientId=c)
+        tau, self._tau = self._tau, None
+        if self._rotor_on:
+            q = self._rotor_q
+            pb.setJointMotorControlArray(robot, self.act_idx, pb.TORQUE_CONTROL, physicsClientId=c,
+                                         forces=q if tau is None else [a + b for a, b in zip(tau, q)])
+            pb.applyExternalTorque(robot, -1, self._rotor_b, pb.WORLD_FRAME, physicsClientId=c)
+        elif tau is not None:
+            pb.setJointMotorControlArray(robot, self.act_idx, pb.TORQUE_CONTROL, forces=tau, physicsClientId=c)
         pb.stepSimulation(physicsClientId=c)
 
     def link_state(self, link: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -445,3 +445,77 @@ def test_rotor_correction_removes_the_armatures_fictitious_momentum():
     total0, arm0 = _floating_leg_swing(False)
     assert np.abs(total0 - total0[0]).max() < 0.05 * np.abs(arm0).max()   # conserved
     assert np.abs(total0 - arm0).max() > 0.8 * np.abs(arm0).max()
+
+
+def test_compiled_rotor_update_gives_the_reference_loops_numbers():
+    """plant/rotor.py writes the correction as straight-line code; on random link states it must
+    give the plain loop's momenta, filtered torques, joint torques and base torque exactly."""
+    from plant.rotor import reference_update
+    h = PlantHardware(PlantConfig())
+    try:
+        w = h.world
+        table = w._rotor_proj
+        rng = np.random.default_rng(7)
+        n_slots = len(w._read_links)
+        got = ([0.0] * len(w._rotor_k), [0.0] * len(w._rotor_f), [0.0] * w.n_act, [0.0] * 3)
+        ref = ([0.0] * len(w._rotor_k), [0.0] * len(w._rotor_f), [0.0] * w.n_act, [0.0] * 3)
+        for k in range(6):
+            quats = rng.normal(size=(n_slots, 4))
+            quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+            states = [(None, tuple(qt), None, None, None, None, None, tuple(rng.normal(size=3) * 3))
+                      for qt in quats.tolist()]
+            qd = (rng.normal(size=w.n_act) * 4).tolist()
+            a = w._rotor_fn(states, qd, *got, k == 0)
+            b = reference_update(*table, states, qd, *ref, k == 0)
+            assert a == b == (k > 0)
+            for x, y in zip(got, ref):
+                assert x == y
+        assert any(got[2]) and any(got[3])
+    finally:
+        h.close()
+
+
+@pytest.mark.parametrize("scenario", ["flat", "float"])
+def test_rotor_correction_as_joint_torques_is_the_same_generalized_force(scenario):
+    """World applies the rotor reactions as one base torque plus joint torques (plant/rotor.py):
+    from the same state, one step must give the same velocities as applying each parent's
+    torque with applyExternalTorque (to round-off; with PyBullet's cached, one-tick-old link
+    frames it differed by ~1e-3 of the correction's effect)."""
+    h = PlantHardware(PlantConfig())
+    try:
+        w = h.world
+        c = w.cid
+        if scenario == "float":
+            pb.setGravity(0, 0, 0, physicsClientId=c)
+            pb.resetBasePositionAndOrientation(w.robot, [0, 0, 1.0], [0.1, 0.2, 0.05, 0.97], physicsClientId=c)
+            pb.resetBaseVelocity(w.robot, [0, 0, 0], [0.3, -0.2, 0.5], physicsClientId=c)
+            for j in w.act_idx:
+                pb.resetJointState(w.robot, j, 0.2, 0.5, physicsClientId=c)
+        pd = Pd()
+        for k in range(200):
+            q = h.read_encoders()
+            h.set_dc_duty(pd.duty(q, h.DT) + 0.5 * np.sin(2 * np.pi * 3 * k * 1e-3))   # keep the legs moving
+            h.step()
+        assert w.rotor_torques
+        tau = h.dc.torque_list(w.qd_sim[:12]) + h.servo.torque_list(w.q_sim[12:], w.qd_sim[12:])
+        sid = pb.saveState(physicsClientId=c)
+        out = []
+        for variant in ("external torques", "World.step", "no correction"):
+            pb.restoreState(sid, physicsClientId=c)
+            if variant == "World.step":
+                w.apply_torques(tau)
+                w.step()
+            else:
+                pb.setJointMotorControlArray(w.robot, w.act_idx, pb.TORQUE_CONTROL, forces=tau, physicsClientId=c)
+                if variant == "external torques":
+                    for parent, t in w.rotor_torques:
+                        pb.applyExternalTorque(w.robot, parent, t, pb.WORLD_FRAME, physicsClientId=c)
+                pb.stepSimulation(physicsClientId=c)
+            js = pb.getJointStates(w.robot, w.act_idx, physicsClientId=c)
+            out.append(np.array([s[1] for s in js] + [v for vec in pb.getBaseVelocity(w.robot, physicsClientId=c) for v in vec]))
+        pb.removeState(sid, physicsClientId=c)
+        effect = np.abs(out[0] - out[2]).max()
+        assert effect > 1e-4                                   # the correction does act on this step
+        assert np.abs(out[0] - out[1]).max() < 1e-9 * max(1.0, np.abs(out[0]).max())
+    finally:
+        h.close()

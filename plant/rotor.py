@@ -1,0 +1,153 @@
+"""The rotor momentum correction's per-tick arithmetic, compiled once into straight-line Python.
+
+Why compiled: the correction (plant/world.py, "Rotor momentum correction") is ~16 small terms
+a tick; as a loop over a table its tuple unpacking, branches and index lookups cost more than
+the arithmetic (~20 us a tick measured). The table is fixed when the World is built, so
+compile_update() writes one function with every constant inlined and each link's axis columns
+computed once; the operations and their order per term are those of the loop
+(reference_update(), kept for the test that checks both give the same numbers).
+
+Why joint torques: the filtered torques are reaction torques on parent links (world frame).
+Applying each with pb.applyExternalTorque cost ~1.2 us a call, 11 calls a tick. A pure torque
+T on link L is, in the multibody's generalized forces, T on the floating base's angular part
+plus u_j . T on every revolute joint j from the base to L (u_j its axis in the world: the
+Jacobian of L's angular velocity is [I, u_j ...]), so all of them together are one base torque
+(the sum) and, per joint, u_j . (sum of the torques on the links at and below its child): the
+same generalized force, one call instead of 11, the joint parts added to the motor torques.
+"""
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+# A term: (slot of its link's state in getLinkStates' answer, axis column 0/1/2, armature kg m^2,
+# act_idx position of its joint or -1, signed J_r N (kg m^2), index of its parent in `parents`)
+Term = tuple[int, int, float, int, float, int]
+# A projection: (act_idx position, slot of the joint's child link, axis column, axis sign,
+# parent index if the child link is itself a parent else -1, projections whose sums add in)
+Projection = tuple[int, int, int, float, int, tuple[int, ...]]
+
+_COLS = (
+    ("1.0 - 2.0 * (y * y + z * z)", "2.0 * (x * y + w * z)", "2.0 * (x * z - w * y)"),
+    ("2.0 * (x * y - w * z)", "1.0 - 2.0 * (x * x + z * z)", "2.0 * (y * z + w * x)"),
+    ("2.0 * (x * z + w * y)", "2.0 * (y * z - w * x)", "1.0 - 2.0 * (x * x + y * y)"),
+)
+
+
+def compile_update(terms: Sequence[Term], n_parents: int, projections: Sequence[Projection],
+                   base_parent: int, base_children: Sequence[int], dt_s: float, beta: float) -> Callable:
+    """Build update(states, qd, ks, F, Q, B, first) -> bool.
+
+    states: pb.getLinkStates(..., computeLinkVelocity=1) answer; qd: simulated joint rates
+    (act_idx order, rad/s); ks: each term's momentum at the last read (updated); F: 3 floats per
+    parent, the low-pass-filtered reaction torque (N m, world, updated); Q: joint torques (N m,
+    act_idx order) of the projections, written; B: the base torque (3 floats, world), written.
+    first: no previous read (no rate yet): ks set, F, Q and B zeroed, returns False. Projections
+    must come deepest first (each after those it adds in); base_parent: index of the base in
+    the parents or -1; base_children: projections whose joints hang on the base.
+    """
+    inv, b = 1.0 / dt_s, float(beta)
+    body: list[str] = []
+    have: dict[int, set[int]] = {}          # slot -> axis columns already computed
+    loaded = [-1]                           # the slot whose quaternion x, y, z, w holds
+
+    def axis(slot: int, col: int) -> str:
+        if col not in have.setdefault(slot, set()):
+            if loaded[0] != slot:
+                body.append(f"x, y, z, w = states[{slot}][1]")
+                loaded[0] = slot
+            cx, cy, cz = _COLS[col]
+            body.append(f"u{slot}_{col}x, u{slot}_{col}y, u{slot}_{col}z = {cx}, {cy}, {cz}")
+            have[slot].add(col)
+        return f"u{slot}_{col}"
+
+    for p in range(n_parents):
+        body.append(f"a{p}x = a{p}y = a{p}z = 0.0")
+    rate_slot = -1
+    for i, (slot, col, arm, pos, real, parent) in enumerate(terms):
+        if slot != rate_slot:
+            body.append(f"wx, wy, wz = states[{slot}][7]")
+            rate_slot = slot
+        u = axis(slot, col)
+        k = f"{float(arm)!r} * (wx * {u}x + wy * {u}y + wz * {u}z)"
+        if pos >= 0:
+            k += f" - {float(real)!r} * qd[{pos}]"
+        body += [f"k = {k}", f"d = (k - ks[{i}]) * {inv!r}", f"ks[{i}] = k",
+                 f"a{parent}x += d * {u}x", f"a{parent}y += d * {u}y", f"a{parent}z += d * {u}z"]
+    zero = [f"F[{j}] = 0.0" for j in range(3 * n_parents)] + [f"Q[{pr[0]}] = 0.0" for pr in projections]
+    body += ["if first:", *("    " + s for s in zero + ["B[0] = B[1] = B[2] = 0.0", "return False"])]
+    for p in range(n_parents):
+        for c, axis_name in enumerate("xyz"):
+            j = 3 * p + c
+            body.append(f"f{p}{axis_name} = F[{j}] = F[{j}] + {b!r} * (a{p}{axis_name} - F[{j}])")
+
+    def sums(own: int, children: Sequence[int]) -> tuple[str, str, str]:
+        parts = [[f"f{own}{a}"] if own >= 0 else [] for a in "xyz"]
+        for ch in children:
+            for c, a in enumerate("xyz"):
+                parts[c].append(f"s{ch}{a}")
+        return tuple(" + ".join(p) if p else "0.0" for p in parts)
+
+    for n, (pos, slot, col, sign, own, children) in enumerate(projections):
+        sx, sy, sz = sums(own, children)
+        u = axis(slot, col)
+        body += [f"s{n}x, s{n}y, s{n}z = {sx}, {sy}, {sz}",
+                 f"Q[{pos}] = {'-' if sign < 0 else ''}({u}x * s{n}x + {u}y * s{n}y + {u}z * s{n}z)"]
+    bx, by, bz = sums(base_parent, base_children)
+    body += [f"B[0], B[1], B[2] = {bx}, {by}, {bz}", "return True"]
+    src = "def update(states, qd, ks, F, Q, B, first):\n" + "".join(f"    {s}\n" for s in body)
+    scope: dict = {}
+    exec(compile(src, "<plant.rotor update>", "exec"), scope)   # noqa: S102 (our own table, no input)
+    fn = scope["update"]
+    fn.source = src
+    return fn
+
+
+def reference_update(terms: Sequence[Term], n_parents: int, projections: Sequence[Projection],
+                     base_parent: int, base_children: Sequence[int], dt_s: float, beta: float,
+                     states, qd, ks, F, Q, B, first) -> bool:
+    """compile_update()'s function as a plain loop over the tables (for the test)."""
+    inv = 1.0 / dt_s
+    acc = [[0.0, 0.0, 0.0] for _ in range(n_parents)]
+
+    def column(slot: int, col: int) -> tuple[float, float, float]:
+        x, y, z, w = states[slot][1]          # a column of R(q), as _COLS
+        if col == 0:
+            return 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
+        if col == 1:
+            return 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)
+        return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+
+    for i, (slot, col, arm, pos, real, parent) in enumerate(terms):
+        ux, uy, uz = column(slot, col)
+        wx, wy, wz = states[slot][7]
+        k = arm * (wx * ux + wy * uy + wz * uz)
+        if pos >= 0:
+            k -= real * qd[pos]
+        d = (k - ks[i]) * inv
+        ks[i] = k
+        a = acc[parent]
+        a[0] += d * ux
+        a[1] += d * uy
+        a[2] += d * uz
+    if first:
+        F[:] = [0.0] * len(F)
+        for pr in projections:
+            Q[pr[0]] = 0.0
+        B[:] = [0.0, 0.0, 0.0]
+        return False
+    for p in range(n_parents):
+        for c in range(3):
+            F[3 * p + c] += beta * (acc[p][c] - F[3 * p + c])
+    sub: list[list[float]] = []
+    for pos, slot, col, sign, own, children in projections:
+        s = [F[3 * own + c] if own >= 0 else 0.0 for c in range(3)]
+        for ch in children:
+            s = [s[c] + sub[ch][c] for c in range(3)]
+        sub.append(s)
+        u = column(slot, col)
+        Q[pos] = sign * (u[0] * s[0] + u[1] * s[1] + u[2] * s[2])
+    s = [F[3 * base_parent + c] if base_parent >= 0 else 0.0 for c in range(3)]
+    for ch in base_children:
+        s = [s[c] + sub[ch][c] for c in range(3)]
+    B[:] = s
+    return True
