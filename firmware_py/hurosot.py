@@ -31,6 +31,7 @@ from firmware_py.fsr_zmp import FsrZmpEstimator
 from firmware_py.gait import GaitParams, GaitPlan, plan_standing, plan_walk
 from firmware_py.joint_pid import JointPid, MotorParams, PidGains
 from firmware_py.model import LEG_JOINTS, UPPER_JOINTS, PendulumParams, RobotModel, nominal_model
+from firmware_py.swing_feedback import SwingPoseFeedback
 from firmware_py.zmp_comp import AxisCompensator, CompensatorConfig
 
 HIP_PITCH = [LEG_JOINTS.index("LHipPitch"), LEG_JOINTS.index("RHipPitch")]
@@ -55,6 +56,7 @@ class HuroSotOptions:
     gait: GaitParams | None = None        # walk: the gait (None: Table 1 with `steps` steps)
     pid: PidGains | None = None           # joint PID gains (None: walk_pid_gains / stand_pid_gains)
     velocity_ff: bool = True              # feed the plan's joint speeds forward (see update)
+    swing_feedback: bool = True           # walk: swing-sole pose feedback (firmware_py.swing_feedback)
 
 
 def stand_pid_gains() -> PidGains:
@@ -126,6 +128,8 @@ class HuroSotController:
         else:
             self.plan = plan_standing(m, options.stand_s, com_x_m=options.zmp_x_m,
                                       zmp_des_xy=(options.zmp_x_m, 0.0))
+        self.swing_fb = (SwingPoseFeedback(m, self.plan)
+                         if options.motion == "walk" and options.swing_feedback else None)
         self.fsr = FsrZmpEstimator(m)
         motor = MotorParams.from_hardware(m.hardware)
         gains = options.pid or (walk_pid_gains() if options.motion == "walk" else stand_pid_gains())
@@ -189,6 +193,10 @@ class HuroSotController:
         else:
             i = 0
         q_des = plan.leg_q[i].tolist()      # python floats below: the same arithmetic, ~1 us less per op
+        if phase == "run" and self.swing_fb is not None:
+            corr = self.swing_fb.update(i, s.leg_q)
+            if corr is not None:
+                q_des = [q + c for q, c in zip(q_des, corr.tolist())]
         upper = plan.upper_q[i].copy()
         ramp_a = 1.0
         if phase == "ramp":

@@ -45,12 +45,14 @@ def test_planned_yaw_moment_with_arm_swing_is_at_most_a_fifth_of_without(yaw_run
 def test_arm_swing_lowers_the_yaw_moment_the_plant_measures(yaw_runs):
     """Judged on the 20 ms moving average of the plant's ground yaw moment (tools/run_metrics.
     yaw_metrics says why); the unfiltered peak is reported beside it. The issue's target is 1/4;
-    reached here (lockstep, embedded bus, 4 Table 1 steps): 0.37 (980 / 2615, with the plant's
-    rotor momentum correction, the arms' servo lead and rate limit, stiffer roll joints), down
-    from 0.55 and 0.92 before. What is left: the touch-down impulses and the legs' point-mass yaw about the real
-    ZMP running ~1.3x the plan's (the joints track the plan to a few mrad)."""
+    reached here (lockstep, embedded bus, 4 Table 1 steps): 0.30 (786 / 2598, with the swing-sole
+    pose feedback that lands the foot flat and on time), down from 0.37 (the plant's rotor
+    momentum correction, the arms' servo lead and rate limit, stiffer roll joints), 0.55 and 0.92
+    before. What is left is mid-swing: the legs' and arms' yaw moments reach the ground ~1.3x
+    larger and tens of ms later than eq. 3's rigid point masses say. Asserted with margin for
+    the seeds (in-process 0.30-0.32 for seeds 0-2)."""
     swing, noswing = yaw_runs
     for m in yaw_runs:
         assert m["yaw_moment_peak_kgcm2s2"] >= m["yaw_moment_peak_ma20ms_kgcm2s2"] > 0
         assert m["yaw_moment_rms_kgcm2s2"] > 0
-    assert swing["yaw_moment_peak_ma20ms_kgcm2s2"] < 0.5 * noswing["yaw_moment_peak_ma20ms_kgcm2s2"]
+    assert swing["yaw_moment_peak_ma20ms_kgcm2s2"] < 0.36 * noswing["yaw_moment_peak_ma20ms_kgcm2s2"]
