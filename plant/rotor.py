@@ -19,11 +19,14 @@ from __future__ import annotations
 
 from typing import Callable, Sequence
 
-# A term: (slot of its link's state in getLinkStates' answer, axis column 0/1/2, armature kg m^2,
-# act_idx position of its joint or -1, signed J_r N (kg m^2), index of its parent in `parents`)
-Term = tuple[int, int, float, int, float, int]
-# A projection: (act_idx position, slot of the joint's child link, axis column, axis sign,
-# parent index if the child link is itself a parent else -1, projections whose sums add in)
+# A term: (slot of its link's state in getLinkStates' answer (its rate), slot of the link whose
+# frame gives its axis (the link or an ancestor with the same column, World._rotor_setup), axis
+# column 0/1/2, armature kg m^2, act_idx position of its joint or -1, signed J_r N (kg m^2),
+# index of its parent in `parents`)
+Term = tuple[int, int, int, float, int, float, int]
+# A projection: (act_idx position, slot of the link whose frame gives the joint's axis, axis
+# column, axis sign, parent index if the child link is itself a parent else -1, projections
+# whose sums add in)
 Projection = tuple[int, int, int, float, int, tuple[int, ...]]
 
 _COLS = (
@@ -38,7 +41,7 @@ def compile_update(terms: Sequence[Term], n_parents: int, projections: Sequence[
     """Build update(states, qd, ks, F, Q, B, first) -> bool.
 
     states: pb.getLinkStates(..., computeLinkVelocity=1) answer; qd: simulated joint rates
-    (act_idx order, rad/s); ks: each term's momentum at the last read (updated); F: 3 floats per
+    (act_idx order, rad/s); ks: each term's momentum at the last read over dt (N m, updated); F: 3 floats per
     parent, the low-pass-filtered reaction torque (N m, world, updated); Q: joint torques (N m,
     act_idx order) of the projections, written; B: the base torque (3 floats, world), written.
     first: no previous read (no rate yet): ks set, F, Q and B zeroed, returns False. Projections
@@ -60,25 +63,38 @@ def compile_update(terms: Sequence[Term], n_parents: int, projections: Sequence[
             have[slot].add(col)
         return f"u{slot}_{col}"
 
-    for p in range(n_parents):
-        body.append(f"a{p}x = a{p}y = a{p}z = 0.0")
+    nk = len(terms)
+    if nk:
+        body.append(", ".join(f"k{i}" for i in range(nk)) + ", = ks")
+    started: set[int] = set()
     rate_slot = -1
-    for i, (slot, col, arm, pos, real, parent) in enumerate(terms):
+    for i, (slot, aslot, col, arm, pos, real, parent) in enumerate(terms):
         if slot != rate_slot:
             body.append(f"wx, wy, wz = states[{slot}][7]")
             rate_slot = slot
-        u = axis(slot, col)
-        k = f"{float(arm)!r} * (wx * {u}x + wy * {u}y + wz * {u}z)"
+        u = axis(aslot, col)
+        # the momentum over dt (k / dt), so that its rate is a difference
+        k = f"{float(arm) * inv!r} * (wx * {u}x + wy * {u}y + wz * {u}z)"
         if pos >= 0:
-            k += f" - {float(real)!r} * qd[{pos}]"
-        body += [f"k = {k}", f"d = (k - ks[{i}]) * {inv!r}", f"ks[{i}] = k",
-                 f"a{parent}x += d * {u}x", f"a{parent}y += d * {u}y", f"a{parent}z += d * {u}z"]
-    zero = [f"F[{j}] = 0.0" for j in range(3 * n_parents)] + [f"Q[{pr[0]}] = 0.0" for pr in projections]
-    body += ["if first:", *("    " + s for s in zero + ["B[0] = B[1] = B[2] = 0.0", "return False"])]
+            k += f" - {float(real) * inv!r} * qd[{pos}]"
+        op = "+=" if parent in started else "="
+        started.add(parent)
+        body += [f"n{i} = {k}", f"d = n{i} - k{i}",
+                 f"a{parent}x {op} d * {u}x", f"a{parent}y {op} d * {u}y", f"a{parent}z {op} d * {u}z"]
     for p in range(n_parents):
-        for c, axis_name in enumerate("xyz"):
-            j = 3 * p + c
-            body.append(f"f{p}{axis_name} = F[{j}] = F[{j}] + {b!r} * (a{p}{axis_name} - F[{j}])")
+        if p not in started:
+            body.append(f"a{p}x = a{p}y = a{p}z = 0.0")
+    if nk:
+        body.append("ks[:] = (" + ", ".join(f"n{i}" for i in range(nk)) + ",)")
+    zero = [f"F[:] = {[0.0] * (3 * n_parents)!r}"] + [f"Q[{pr[0]}] = 0.0" for pr in projections]
+    body += ["if first:", *("    " + s for s in zero + ["B[0] = B[1] = B[2] = 0.0", "return False"])]
+    names = [f"f{p}{c}" for p in range(n_parents) for c in "xyz"]
+    if names:
+        body.append(", ".join(f"F{j}" for j in range(len(names))) + ", = F")
+    for j, name in enumerate(names):
+        body.append(f"{name} = F{j} + {b!r} * (a{name[1:]} - F{j})")
+    if names:
+        body.append("F[:] = (" + ", ".join(names) + ",)")
 
     def sums(own: int, children: Sequence[int]) -> tuple[str, str, str]:
         parts = [[f"f{own}{a}"] if own >= 0 else [] for a in "xyz"]
@@ -117,13 +133,13 @@ def reference_update(terms: Sequence[Term], n_parents: int, projections: Sequenc
             return 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)
         return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
 
-    for i, (slot, col, arm, pos, real, parent) in enumerate(terms):
-        ux, uy, uz = column(slot, col)
+    for i, (slot, aslot, col, arm, pos, real, parent) in enumerate(terms):
+        ux, uy, uz = column(aslot, col)
         wx, wy, wz = states[slot][7]
-        k = arm * (wx * ux + wy * uy + wz * uz)
+        k = arm * inv * (wx * ux + wy * uy + wz * uz)       # the momentum over dt
         if pos >= 0:
-            k -= real * qd[pos]
-        d = (k - ks[i]) * inv
+            k -= real * inv * qd[pos]
+        d = k - ks[i]
         ks[i] = k
         a = acc[parent]
         a[0] += d * ux

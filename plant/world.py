@@ -507,7 +507,6 @@ class World:
             if plate is not None and plate <= zcap:
                 raise RuntimeError(f"foot link {foot}: a non-pad shape reaches below the pads' lower caps")
             self._pads.append((float(mx), float(my), tuple(table), float(zcap)))
-        self._foot_slot = {foot: k for k, foot in enumerate(self.feet)}
         self._read_links = [self.torso, *self.feet]      # + the armature links (_rotor_setup)
 
     def _lowest_other_shape(self, foot: int, pad_centres: list) -> float | None:
@@ -598,9 +597,20 @@ class World:
         slot = {li: k for k, li in enumerate(self._read_links)}
         pidx = {p: i for i, p in enumerate(parents)}
         self._rotor_parents = parents
-        # per term: (slot of its link's state in read()'s getLinkStates answer, axis column,
-        # armature, act_idx position or -1, signed J_r N, index of its parent)
-        self._rotor_terms = [(slot[li], col, arm, pos, sign * real, pidx[self.parent_link[li]])
+
+        def frame_of(li: int, col: int) -> int:
+            # column col of link li's frame is its parent's where the joint turns about that
+            # column with an unrotated joint frame (the legs' parallel pitch axes; the hip roll
+            # axis in the hip yaw link): one column computed for several terms
+            while True:
+                p = self.parent_link[li]
+                if p < 0 or p not in slot or self._axis_col(li) != col or not self._unrotated(li):
+                    return slot[li]
+                li = p
+
+        # per term: (slot of its link's state in read()'s getLinkStates answer, slot of the frame
+        # giving its axis, axis column, armature, act_idx position or -1, signed J_r N, parent index)
+        self._rotor_terms = [(slot[li], frame_of(li, col), col, arm, pos, sign * real, pidx[self.parent_link[li]])
                              for li in links for col, sign, arm, pos, real in terms[li]]
 
         def depth(j: int) -> int:
@@ -611,7 +621,7 @@ class World:
         proj = []
         for j in order:
             col, sign = column(j, str(j))
-            proj.append((act_pos[j], slot[j], col, sign, pidx.get(j, -1),
+            proj.append((act_pos[j], frame_of(j, col), col, sign, pidx.get(j, -1),
                          tuple(at[c] for c in order if self.parent_link[c] == j)))
         self._rotor_proj = (self._rotor_terms, len(parents), proj, pidx.get(-1, -1),
                             tuple(at[c] for c in order if self.parent_link[c] == -1), self.dt,
@@ -624,6 +634,19 @@ class World:
         self._rotor_primed = False                 # False until a read has set _rotor_k (no rate yet)
         self._rotor_on = False                     # torques to apply at the next step
         self._tau: list | None = None              # apply_torques' joint torques for the next step
+
+    def _axis_col(self, j: int) -> int:
+        """Which column (0, 1, 2) of its child link's frame joint j turns about (-1: none)."""
+        ax = self.axis.get(j)
+        if ax is None or sorted(abs(v) for v in ax) != [0.0, 0.0, 1.0]:
+            return -1
+        return max(range(3), key=lambda i: abs(ax[i]))
+
+    def _unrotated(self, j: int) -> bool:
+        """Joint j's frame is its parent's COM frame turned about the axis only (no fixed rotation)."""
+        c = self.cid
+        return (tuple(pb.getJointInfo(self.robot, j, physicsClientId=c)[15]) == (0.0, 0.0, 0.0, 1.0)
+                and tuple(pb.getDynamicsInfo(self.robot, j, physicsClientId=c)[4]) == (0.0, 0.0, 0.0, 1.0))
 
     @property
     def rotor_torques(self) -> list[tuple[int, list[float]]]:
@@ -703,13 +726,16 @@ class World:
         forces = [0.0] * len(self.pad_names)
         if not contacts:
             return forces
-        slot = self._foot_slot
-        feet = (self._foot_frame(0, foot_states[0]), self._foot_frame(1, foot_states[1]))
-        for cp in contacts:
-            k = slot.get(cp[3])
-            if k is None:
+        frames = {self.feet[0]: self._foot_frame(0, foot_states[0]), self.feet[1]: self._foot_frame(1, foot_states[1])}
+        link = None
+        for cp in contacts:                        # PyBullet lists them link by link: unpack per link
+            if cp[3] != link:
+                link = cp[3]
+                fr = frames.get(link)
+                if fr is not None:
+                    ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz, zcap, mx, my, pad = fr
+            if fr is None:
                 continue
-            ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz, zcap, mx, my, pad = feet[k]
             p = cp[5]                              # the point on the robot's shape, world
             dx, dy, dz = p[0] - ox, p[1] - oy, p[2] - oz
             if dx * zx + dy * zy + dz * zz > zcap:
