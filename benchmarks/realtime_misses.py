@@ -44,6 +44,10 @@ def main() -> int:
     for msg in ("DcMotorCmd", "ServoPulse"):
         miss, per = m["deadline_misses"][msg], m["deadline_periods"][msg]
         print(f"{msg:<12} {miss:>7} {per:>8} {miss / max(per, 1):>7.2%}")
+    after = m.get("deadline_misses_after_plant_overrun", {}).get("DcMotorCmd", 0)
+    dc_miss = m["deadline_misses"]["DcMotorCmd"]
+    print(f"DcMotorCmd misses right after a plant overrun: {after}; the others: {dc_miss - after} "
+          f"({(dc_miss - after) / max(m['deadline_periods']['DcMotorCmd'], 1):.2%})")
     print(f"firmware task misses: pc104 {m['deadline_misses']['pc104_task']}, atmega {m['deadline_misses']['atmega_task']}")
     rt = ps.get("realtime", {})
     print(f"plant: CPU {ps.get('cpu_per_tick_us', 0):.0f} us/tick, physics step p50 {ps.get('step_p50_us', 0):.0f} us, "

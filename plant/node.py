@@ -698,13 +698,18 @@ class PlantNode:
             self._rt_desc = rt.describe()
         sched = self._sched = PeriodicScheduler(self.hw.DT, max_catch_up=self.opt.max_catch_up)
         fifo, consecutive = rt.fifo, 0
+        half = sched.period_ns // 2
+        overran = False
         while True:
             n = sched.wait()
+            # the PC104 got less than a period for this deadline: counted apart (rate_monitor)
+            self.dc.plant_late = overran or time.monotonic_ns() - sched.deadline_ns(n) >= half
             self._drain(k)
             if self._done(k) and k > self._k0:
                 return k
             self._iteration(k)
-            if sched.overran(n):
+            overran = sched.overran(n)
+            if overran:
                 self.overruns += 1
                 consecutive += 1
                 if fifo and consecutive >= FIFO_GIVE_UP_OVERRUNS:
@@ -793,6 +798,7 @@ def format_summary(s: dict[str, Any]) -> str:
                      f"absent {ls['absent'] or 'none'}")
     else:
         rt = s["realtime"]
+        lines[1] += f"; {d.get('after_plant_overrun', 0)} of the late/missing right after a plant overrun"
         lines.append(f"  realtime ({rt['scheduling']}): lateness p50 {rt.get('lateness_p50_us', 0):.0f} us "
                      f"p99 {rt.get('lateness_p99_us', 0):.0f} us, {rt.get('missed', 0)} periods missed, "
                      f"{rt.get('caught_up', 0)} caught up, {rt['step_overruns']} step overruns")

@@ -25,6 +25,13 @@ Terms (plant iteration k publishes feedback k and applies the command stamped k-
   clock of its own, so a window phase-locked half a period off the pulses is what it sees. The
   1 ms DcMotorCmd keeps the strict rule: a tick stepped without a new command is a miss.
 
+Attribution (real time, DcMotorCmd): a late or missing count in an iteration that started half a period or
+more late, or right after an iteration that overran its period, is also counted in
+``after_plant_overrun``: there the plant, not the firmware, shortened the time the firmware had
+between the feedback and the deadline (the plant stalled or caught up periods back to back). The
+counts stay in late / missing (a driver would have seen no new command either); the split says
+whose lateness it was.
+
 Watchdog: at the ``trip_after``-th consecutive missing period the plant puts the actuators in
 their safe state; the next accepted frame clears it (recovery). The trip time is counted from the
 moment the last good frame was due: the last command stamped s is due at iteration s + 1, and
@@ -84,6 +91,7 @@ class RateCounters:
     bad_stamp: int = 0
     trips: int = 0
     recoveries: int = 0
+    after_plant_overrun: int = 0   # real time: late or missing counts of periods the plant shortened
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -110,6 +118,7 @@ class RateMonitor:
     armed: bool = False
     tripped: bool = False
     consecutive_missing: int = 0
+    plant_late: bool = False   # set per iteration by the plant: it gave the firmware less than a period
     _new_this_period: bool = False
     _just_tripped: bool = False
     _just_recovered: bool = False
@@ -131,6 +140,7 @@ class RateMonitor:
             return False
         if tick > stamp + 1 + self.late_slack:
             c.late += 1
+            c.after_plant_overrun += self.plant_late
         c.accepted += 1
         self.last_stamp = stamp
         self.armed = True
@@ -158,6 +168,7 @@ class RateMonitor:
             got = self.last_stamp >= tick - 1 if self.by_stamp else self._new_this_period   # has_due
             if not got:
                 self.counters.missing += 1
+                self.counters.after_plant_overrun += self.plant_late
                 self.consecutive_missing += 1
                 if not self.tripped and self.consecutive_missing >= self.trip_after:
                     self.tripped = True

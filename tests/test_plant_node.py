@@ -93,6 +93,20 @@ def test_real_time_missing_means_no_new_frame_in_the_period() -> None:
     assert mon.counters.missing == 1
 
 
+def test_misses_right_after_a_plant_overrun_are_counted_apart() -> None:
+    mon = dc_monitor(lockstep=False)
+    mon.offer(0, 1)
+    mon.end_of_period(1)
+    mon.end_of_period(2)                     # the firmware's own miss: the plant was on time
+    mon.plant_late = True
+    mon.end_of_period(3)                     # the plant overran: missing, and counted apart
+    assert mon.offer(1, 4) and mon.counters.late == 1 and mon.counters.after_plant_overrun == 2
+    mon.plant_late = False
+    mon.end_of_period(4)                     # the late frame fills period 4
+    mon.end_of_period(5)                     # the firmware's own miss again
+    assert mon.counters.missing == 3 and mon.counters.after_plant_overrun == 2
+
+
 def test_unarmed_monitor_counts_nothing() -> None:
     mon = dc_monitor(lockstep=True)
     for k in range(10):

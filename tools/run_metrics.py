@@ -229,6 +229,9 @@ def compute_metrics(out: Path, *, scenario: str, controller: str, mode: str, com
         "pc104_task": int(s104.get("deadline_misses", 0)),
         "atmega_task": int(satm.get("deadline_misses", 0)),
     }
+    # real time: how many of the DcMotorCmd misses came right after the plant itself overran a
+    # period (plant/rate_monitor.py: the PC104 had less than a period), i.e. the emulator's lateness
+    m["deadline_misses_after_plant_overrun"] = {"DcMotorCmd": int(dc.get("after_plant_overrun", 0))}
     ticks = int(ps.get("ticks", 0) or 0)       # periods each message was due: 1 ms and 20 ms
     m["deadline_periods"] = {"DcMotorCmd": ticks, "ServoPulse": ticks // 20}
     errs = [ps.get("codec_errors", {}), s104.get("frames", {}), satm.get("frames", {})]
