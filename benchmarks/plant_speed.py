@@ -9,9 +9,11 @@ Method (physics tick): a PlantHardware on flat ground (seed 0) stands under a jo
 duties are computed OUTSIDE the timed region (that is the firmware's work). One timed tick =
 set_dc_duty + (every 20th tick) latch_servo_pulses + step() + read_feedback() (the encoder, FSR
 and IMU payloads, as the plant node reads them): every motor, servo, FSR, IMU and encoder model
-plus PyBullet's step. The first 500 ticks (settling) are not timed. Also printed: the median of PyBullet's stepSimulation alone
-inside those ticks, so the models' share is visible (and of World.read, the per-tick PyBullet
-queries with the pad-force assignment), and the thread CPU time per tick (what the
+plus PyBullet's step. The first 500 ticks (settling) are not timed. Also printed: the median of World.step
+inside those ticks (the joint-torque command, the rotor correction's base torque and PyBullet's
+stepSimulation; before 2026-12-14 the 11 external torques of the correction and no torque
+command), so the models' share is visible (and of World.read, the per-tick PyBullet queries with
+the pad-force assignment and the rotor correction's update), and the thread CPU time per tick (what the
 tick costs this process, less swayed by other load than wall time). Each figure is the median over --repeats runs; the
 machine is shared, so expect noise and quote p50/p99, not the max.
 
@@ -25,6 +27,13 @@ lockstep without the log: plant CPU 580-589 -> 478-504 us/tick, tick p50 minus p
 tick minus step 200 -> 161 us. The 3x target is out of reach of the node alone: the physics
 tick (PyBullet's step + World.read + the models) is ~350 us here since the rotor-momentum
 correction (World.read ~105 us), i.e. above 1 ms / 3 by itself.
+Physics tick, 2026-12-14 late afternoon (the rotor correction as one base torque plus joint
+torques, fresh link frames, one axis column per shared axis: plant/world.py's docstring), the
+same tree with the old and the new world.py, 5 x 3000 ticks each, runs interleaved, thread CPU
+medians, quiet start (steal 0-11 %): tick 283 -> 272 us, World.step 143 -> 141, World.read
+80 -> 77. Under load earlier the same day: 357 -> 347 us. The 200 us target is not met:
+stepSimulation (~135 us) and the PyBullet queries and commands (~40) leave ~25 us for the
+models, which take ~95 in Python (world.py's docstring lists them).
 """
 from __future__ import annotations
 
@@ -60,7 +69,7 @@ def physics_tick(ticks: int, warmup: int = 500, seed: int = 0) -> dict:
     last = [0.0, 0.0]
     reads = []
 
-    def timed_step() -> None:          # PyBullet's stepSimulation alone, inside the tick
+    def timed_step() -> None:          # World.step: torque command + base torque + stepSimulation
         t = clock()
         world_step()
         last[0] = clock() - t
@@ -247,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
           f"  -> {res['real_time_factor']:.1f}x real time  (target median <= 200 us: "
           f"{'met' if res['meets_target'] else 'NOT met'})")
     print(f"  thread CPU time per tick: median {res['cpu_median_us']:.0f} us (less sensitive to other processes)")
-    print(f"  PyBullet stepSimulation alone: median {res['step_only_median_us']:.0f} us"
+    print(f"  World.step (torque command + stepSimulation): median {res['step_only_median_us']:.0f} us"
           f"  (hardware models and reads: {res['median_us'] - res['step_only_median_us']:.0f} us)")
     print(f"  of which World.read (joint, link and contact queries + pad forces): median {res['read_median_us']:.0f} us")
     if res["fell"]:

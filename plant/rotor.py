@@ -1,11 +1,12 @@
 """The rotor momentum correction's per-tick arithmetic, compiled once into straight-line Python.
 
 Why compiled: the correction (plant/world.py, "Rotor momentum correction") is ~16 small terms
-a tick; as a loop over a table its tuple unpacking, branches and index lookups cost more than
-the arithmetic (~20 us a tick measured). The table is fixed when the World is built, so
-compile_update() writes one function with every constant inlined and each link's axis columns
-computed once; the operations and their order per term are those of the loop
-(reference_update(), kept for the test that checks both give the same numbers).
+a tick over a table fixed when the World is built, so compile_update() writes one function
+with every constant inlined and each axis column computed once, also where several links share
+it (World._rotor_setup says which). Measured: the loop over the table 21 us a read, the
+compiled function 20 us, 14-17 us with the shared columns: the float operations themselves are
+most of the cost, not the loop. reference_update() is the plain loop, kept for the test that
+checks both give the same numbers.
 
 Why joint torques: the filtered torques are reaction torques on parent links (world frame).
 Applying each with pb.applyExternalTorque cost ~1.2 us a call, 11 calls a tick. A pure torque
@@ -14,6 +15,8 @@ plus u_j . T on every revolute joint j from the base to L (u_j its axis in the w
 Jacobian of L's angular velocity is [I, u_j ...]), so all of them together are one base torque
 (the sum) and, per joint, u_j . (sum of the torques on the links at and below its child): the
 same generalized force, one call instead of 11, the joint parts added to the motor torques.
+It holds with the axes of the frames the next step applies them in: World.read asks PyBullet
+for fresh link frames (computeForwardKinematics=1; its cached ones are one tick old).
 """
 from __future__ import annotations
 

@@ -150,7 +150,7 @@ Choices (DESIGN section 5):
 - Left for the 200 us target (each a physics change or out of this file): the contact rows of
   the 8 pad spheres (3 rows each) are most of the step; the 24 joint-limit constraints and
   zero-force motors are sorted every step (~4 %); the Python per tick is ~120 us of which
-  PyBullet's own query/command calls are ~40.
+  PyBullet's own query/command calls are ~40. (2026-12-14: see the end of this docstring.)
 - The rotor correction's reactions as joint torques (plant/rotor.py, issue 3, 2026-12-14): a
   torque T on link L is T on the floating base plus u_j . T on each joint from the base to L, so
   the 11 parent torques are one applyExternalTorque on the base and 10 joint torques added to
@@ -160,14 +160,53 @@ Choices (DESIGN section 5):
   are those from before the step's position update, one tick old (1e-3 rad here at 0.5 rad/s
   joint rates; the rates it derives from them 1e-6-1e-5 off), and with them the joint-torque
   form differed by 1e-4..1.5e-3 of the correction's one-step effect. So World.read asks for
-  computeForwardKinematics=1 (+1.5 us): the IMU, the pad/sole frames and the correction now
-  see the state after the step (before: the attitude one tick behind the rates).
+  computeForwardKinematics=1 (+1 us): the IMU, the pad/sole frames and the correction now see
+  the state after the step (before: the attitude one tick behind the rates). The per-read
+  arithmetic is compiled to straight-line code (plant/rotor.py; a plain loop was barely slower:
+  21 -> 20 us, the float operations are the cost) and takes one axis column for the links that
+  share it (the legs' parallel pitch axes, the hip roll axis in the hip yaw link: 16 -> 8
+  columns, 14-17 us). Measured side by side (benchmarks/plant_speed.py physics_tick, 5 x 3000
+  standing ticks per variant, runs interleaved, thread CPU medians, this tree with the old
+  world.py vs the new one): tick 283 -> 272 us, World.step 143 -> 141 (now with the torque
+  command, before with the 11 external torques), World.read 80 -> 77 (quiet start, steal 0-11 %).
+  Calls alone (thread CPU, 500 calls x 7): 11 x applyExternalTorque 10.4 us, the torque command
+  5.1 us, getLinkStates of 13 links 17.3 us (FK 0) / 18.2 us (FK 1), of 3 links 8.4 us.
+  Fidelity (seed 0, the tests' PD, 6 s; old -> new): FSR-ADC ZMP vs true ZMP RMS standing
+  0.590 -> 0.597 mm, tilt-board 5 deg 0.742 -> 0.742, push 6 N 0.733 -> 0.737; true pad-force
+  sum vs m g, max deviation standing 1.18 -> 0.84 %; mean true ZMP over the last 0.5 s of the
+  tilt (-14.44, 0.24) -> (-14.51, 0.21) mm; base position after 6 s within 1 um (all three).
+  Over the bus (`hurohil run yaw`, the firmware of 2026-12-14 with the swing-sole feedback,
+  arm swing / none, 20 ms-mean ground yaw moment peaks): seed 0 787/2598 = 0.303 -> 779/2614 =
+  0.298, seed 1 889/2772 = 0.321 -> 888/2775 = 0.320, seed 2 807/2480 = 0.326 -> 806/2476 =
+  0.325 (no fall; both trees at the same commit, only world.py differing).
 - Measured and NOT used (no gain here): enableConeFriction=0 (181 us), numSolverIterations 10
   or 200 (175 / 172 us: the solver stops on its residual, the setup is the cost),
   deterministicOverlappingPairs=0 (184 us), a box floor instead of the plane (183 us).
   solverResidualThreshold=1e-4 gave 163 us but changes the contact solution: not used.
   The 28 zero-force velocity motors PyBullet adds to every joint cost nothing (a motor with
   zero max impulse makes no rows; with 1e-9 N m the step took 374 us).
+- Measured and NOT used, 2026-12-14 (stepSimulation thread CPU, interleaved blocks of 600
+  standing ticks x 6 per variant, same process; two copies of the default bracket the list and
+  differed by up to 15 us, the noise here): no joint limits (revolute -> continuous: the limit
+  rows are only made at a limit) 121 vs 122-138 us; collision shapes on the feet only 124 (the
+  other links filtered against the floor: 178 vs 161 in a noisier run); contactBreakingThreshold 0.0005
+  121; minimumSolverIslandSize 1: 124; jointFeedbackMode 131; constraintSolverType Dantzig
+  140 (+17), PGS 240 (+80): none beyond the noise. solverResidualThreshold 1e-5 (1e-6 / 1e-4:
+  -4 / -10 us) takes 150 -> 141 us but the contact solve is less converged: true pad-force sum
+  vs m g standing 0.84 -> 1.62 %, tilt-board 1.56 -> 5.73 % (the 5 % of the acceptance),
+  FSR ZMP vs true RMS standing 0.60 -> 0.83 mm, base 0.02-0.1 mm off after 6 s: not used.
+  Contacts: getContactPoints(robot, floor) 7.9 us, (robot) 8.1, per foot link 2 x 5.2: the
+  robot-floor query is already the narrowest. The legs' link states from the feet up the chain
+  instead of 10 more link states (quaternion steps and rate updates, plain floats): a
+  prototype cost 8.7 us for both legs against the 9.8 us of the 10 link states: not done.
+- Where a tick goes now (2026-12-14, thread CPU, each part timed inside the loop, quiet
+  machine, tick ~265-275 us untimed): stepSimulation ~135; PyBullet queries ~32 (getJointStates
+  10, getLinkStates 15, getContactPoints 7), the torque command and the base torque ~7; the
+  Python ~95: pad forces ~15 (with the two foot frames), rotor update ~14, FSR chain ~12, DC and
+  servo torques ~11, IMU ~5, the rest glue (lists, the torso frame, duty clipping). The 200 us
+  target is out of reach of this design: stepSimulation and the PyBullet calls alone are ~175
+  us, so the Python would have to fit in ~25; what would move it is the models and reads out of
+  the interpreter (a compiled extension) or a plant with fewer contact rows.
 """
 from __future__ import annotations
 
