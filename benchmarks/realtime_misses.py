@@ -9,6 +9,17 @@ cpu_per_tick_us: plant ~650 with its physics step p50 ~415 us when it sleeps bet
 PC104 ~310, recorder ~86, Atmega ~60), and when the VM stalls the plant overruns, catches up,
 and the commands of the caught-up periods count as missing. A plant that spins to its deadline
 instead of sleeping (tried: 0.39-21 %, step p50 354-393 us) did not change that picture.
+
+Later that day (steal 0-2 %, the machine otherwise idle), three runs: DcMotorCmd 8.7, 10.4 and
+12.0 %, of which 5.0-5.8 % right after a plant overrun (the plant's iteration ran past its period,
+so the PC104 had less than one: counted apart since then) and 3.0-7.0 % with the PC104 given a
+full period; ServoPulse 0.2-0.4 %. Why the plant overruns: its physics step costs ~60 % more
+when the process sleeps between ticks than back to back (a lone PlantHardware on the tilt-board,
+thread CPU p50: 311-328 us back to back, 482-518 us after a 0.4 ms sleep, also when it sleeps
+0.25 ms and spins the rest, 350-366 us when it spins all 0.4 ms): the vCPU's idle exit leaves
+its caches and predictors cold. A plant that never sleeps does not fit on 2 cores with the
+firmware, though: spinning to the deadline (step p50 394-449 us) made it 13.8-16.2 %, mostly
+the PC104's own misses (it waits behind the spinning plant when it wakes on the plant's core).
 Run from the repo root:  python benchmarks/realtime_misses.py [--duration 10]
 """
 from __future__ import annotations
