@@ -126,14 +126,21 @@ class AtmegaNode:
         return summary
 
     def _wait_first_target(self) -> bool:
-        """Before time starts: INIT status every 100 ms, until the first targets arrive."""
+        """Before time starts: INIT status every 100 ms, until the first targets arrive. Once a
+        SimTick is on the bus time has started, and the node waits for its targets silently: an
+        INIT status sent then would carry Tick 0 next to the first period's own status (a
+        repeated frame in the trace, seen when the PC104 was slow to send its first targets)."""
+        started = False
         while not self.stop:
-            self._send_status(0)
+            if not started:
+                self._send_status(0)
             deadline = time.monotonic() + 0.1
             while not self.stop and (remaining := deadline - time.monotonic()) > 0:
                 frame = self.bus.recv(timeout=remaining)
-                if frame is not None and self._handle(frame) == "UpperBodyTarget":
+                name = None if frame is None else self._handle(frame)
+                if name == "UpperBodyTarget":
                     return True
+                started = started or name == "SimTick"
         return False
 
     def _run_lockstep(self) -> None:

@@ -179,6 +179,31 @@ def test_atmega_answers_each_target_with_pulses_of_the_same_tick(channel):
         pc.shutdown()
 
 
+def test_atmega_stops_its_init_status_once_time_has_started(channel):
+    bus = open_bus(BusSpec(channel=channel))
+    plant = open_bus(BusSpec(channel=channel))
+    node = AtmegaNode(bus, LinearConverter(), lost_pc104_s=3.0)
+    th = threading.Thread(target=node._run_lockstep, daemon=True)
+    th.start()
+    try:
+        _collect(plant, "AtmegaStatus", 0)            # INIT announcements before time starts
+        plant.send(CODEC.encode("SimTick", {"Tick": 0, "Mode": 0}))
+        time.sleep(0.05)                              # an announcement may be in flight
+        while plant.recv(timeout=0) is not None:
+            pass
+        deadline, statuses = time.monotonic() + 0.35, 0   # > 3 announcement periods of 100 ms
+        while time.monotonic() < deadline:
+            frame = plant.recv(timeout=0.05)
+            if frame is not None and frame.arbitration_id == CODEC.message("AtmegaStatus").frame_id:
+                statuses += 1
+        assert statuses == 0
+    finally:
+        node.stop.set("test over")
+        th.join(timeout=5)
+        bus.shutdown()
+        plant.shutdown()
+
+
 def test_acceptance_filters_pass_what_the_dbc_sends_a_node_and_nothing_else(channel: str) -> None:
     from firmware_py.node_runtime import acceptance_filters
     codec = Codec()
