@@ -25,8 +25,8 @@ Terms (plant iteration k publishes feedback k and applies the command stamped k-
   clock of its own, so a window phase-locked half a period off the pulses is what it sees. The
   1 ms DcMotorCmd keeps the strict rule: a tick stepped without a new command is a miss.
 
-Attribution (real time, DcMotorCmd): a late or missing count in an iteration that started half a period or
-more late, or right after an iteration that overran its period, is also counted in
+Attribution (real time, DcMotorCmd): a late or missing count in an iteration that started half
+a period or more late, or right after an iteration that overran its period, is also counted in
 ``after_plant_overrun``: there the plant, not the firmware, shortened the time the firmware had
 between the feedback and the deadline (the plant stalled or caught up periods back to back). The
 counts stay in late / missing (a driver would have seen no new command either); the split says
