@@ -159,49 +159,42 @@ def test_pc104_counts_malformed_and_unknown_frames_and_keeps_answering(pc104):
     assert node.codec.unknown == 1 and node.codec.malformed == 1
 
 
-def test_atmega_answers_each_target_with_pulses_of_the_same_tick(channel):
+@pytest.fixture
+def atmega(channel):
     bus = open_bus(BusSpec(channel=channel))
-    pc = open_bus(BusSpec(channel=channel))
+    other = open_bus(BusSpec(channel=channel))     # the PC104 and the plant, as the test plays them
     node = AtmegaNode(bus, LinearConverter(), lost_pc104_s=3.0)
     th = threading.Thread(target=node._run_lockstep, daemon=True)
     th.start()
-    try:
-        _collect(pc, "AtmegaStatus", 0)
-        names = signal_names(CODEC, "UpperBodyTarget", "Target")
-        for i, k in enumerate((0, 20, 40)):
-            pc.send(CODEC.encode("UpperBodyTarget", {"Tick": k, **{n: 0.1 * i for n in names}}))
-            pulse = _collect(pc, "ServoPulse", k)["ServoPulse"]
-            assert pulse["PulseWaistPitch"] == pytest.approx(1500 + 60 * i, abs=1)
-    finally:
-        node.stop.set("test over")
-        th.join(timeout=5)
-        bus.shutdown()
-        pc.shutdown()
+    _collect(other, "AtmegaStatus", 0)             # INIT announcements before time starts
+    yield node, other
+    node.stop.set("test over")
+    th.join(timeout=5)
+    bus.shutdown()
+    other.shutdown()
 
 
-def test_atmega_stops_its_init_status_once_time_has_started(channel):
-    bus = open_bus(BusSpec(channel=channel))
-    plant = open_bus(BusSpec(channel=channel))
-    node = AtmegaNode(bus, LinearConverter(), lost_pc104_s=3.0)
-    th = threading.Thread(target=node._run_lockstep, daemon=True)
-    th.start()
-    try:
-        _collect(plant, "AtmegaStatus", 0)            # INIT announcements before time starts
-        plant.send(CODEC.encode("SimTick", {"Tick": 0, "Mode": 0}))
-        time.sleep(0.05)                              # an announcement may be in flight
-        while plant.recv(timeout=0) is not None:
-            pass
-        deadline, statuses = time.monotonic() + 0.35, 0   # > 3 announcement periods of 100 ms
-        while time.monotonic() < deadline:
-            frame = plant.recv(timeout=0.05)
-            if frame is not None and frame.arbitration_id == CODEC.message("AtmegaStatus").frame_id:
-                statuses += 1
-        assert statuses == 0
-    finally:
-        node.stop.set("test over")
-        th.join(timeout=5)
-        bus.shutdown()
-        plant.shutdown()
+def test_atmega_answers_each_target_with_pulses_of_the_same_tick(atmega):
+    _node, pc = atmega
+    names = signal_names(CODEC, "UpperBodyTarget", "Target")
+    for i, k in enumerate((0, 20, 40)):
+        pc.send(CODEC.encode("UpperBodyTarget", {"Tick": k, **{n: 0.1 * i for n in names}}))
+        pulse = _collect(pc, "ServoPulse", k)["ServoPulse"]
+        assert pulse["PulseWaistPitch"] == pytest.approx(1500 + 60 * i, abs=1)
+
+
+def test_atmega_stops_its_init_status_once_time_has_started(atmega):
+    _node, plant = atmega
+    plant.send(CODEC.encode("SimTick", {"Tick": 0, "Mode": 0}))
+    time.sleep(0.05)                                  # an announcement may be in flight
+    while plant.recv(timeout=0) is not None:
+        pass
+    deadline, statuses = time.monotonic() + 0.35, 0   # > 3 announcement periods of 100 ms
+    while time.monotonic() < deadline:
+        frame = plant.recv(timeout=0.05)
+        if frame is not None and frame.arbitration_id == CODEC.message("AtmegaStatus").frame_id:
+            statuses += 1
+    assert statuses == 0
 
 
 def test_acceptance_filters_pass_what_the_dbc_sends_a_node_and_nothing_else(channel: str) -> None:
