@@ -20,6 +20,12 @@ thread CPU p50: 311-328 us back to back, 482-518 us after a 0.4 ms sleep, also w
 its caches and predictors cold. A plant that never sleeps does not fit on 2 cores with the
 firmware, though: spinning to the deadline (step p50 394-449 us) made it 13.8-16.2 %, mostly
 the PC104's own misses (it waits behind the spinning plant when it wakes on the plant's core).
+Within one quarter hour after that, same code, steal 0: 0.60, 0.66, 0.76, 0.92, 1.15, 2.0, 3.8,
+6.0, 8.2, 11 and 17 %: the runs below 1 % had plant lateness p99 ~150 us and ~120 overruns, the
+bad ones p99 1-3 ms and 500-1700 overruns, with the same CPU per tick (~710 us): stalls of the
+VM, not the work. Also tried, no clear change in three pairs each: the PC104 above the plant's
+priority (11 vs 9), and the plant publishing feedback k+1 right after its step, holding early
+answers for their period (the PC104's window 0.9 -> ~1.4 ms).
 Run from the repo root:  python benchmarks/realtime_misses.py [--duration 10]
 """
 from __future__ import annotations
