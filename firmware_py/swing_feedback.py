@@ -54,13 +54,17 @@ class SwingPoseFeedback:
         swing = np.full(len(plan.phase), -1, dtype=np.int8)
         swing[plan.phase == PHASE_SWING_L] = 0
         swing[plan.phase == PHASE_SWING_R] = 1
-        rows = np.flatnonzero(swing >= 0)
-        # every plan row points at its nearest Jacobian sample (-1: not in single support)
-        samples = rows[::SAMPLE_EVERY]
+        # every plan row of a single support points at the nearest Jacobian sample of the same
+        # swing (-1: not in single support)
         self._sample_of = np.full(len(plan.phase), -1, dtype=np.int32)
-        if rows.size:
-            nearest = np.searchsorted(samples, rows - SAMPLE_EVERY // 2)
-            self._sample_of[rows] = np.minimum(nearest, samples.size - 1)
+        rows = np.flatnonzero(swing >= 0)
+        samples: list[int] = []
+        for run in np.split(rows, np.flatnonzero(np.diff(rows) > 1) + 1) if rows.size else []:
+            first, n = len(samples), (run.size - 1) // SAMPLE_EVERY + 1
+            samples.extend(run[::SAMPLE_EVERY].tolist())
+            nearest = (run - run[0] + SAMPLE_EVERY // 2) // SAMPLE_EVERY
+            self._sample_of[run] = first + np.minimum(nearest, n - 1)
+        samples = np.asarray(samples, dtype=np.int64)
         self._jac = np.zeros((samples.size, len(AXES), 12))     # regulated pose error per dq
         self._inv = np.zeros((samples.size, 12, len(AXES)))     # swing-leg dq per pose change
         for n, i in enumerate(samples):
