@@ -157,6 +157,7 @@ class PeriodicScheduler:
         self.periods = 0
         self.missed = 0
         self.caught_up = 0
+        self.last_late_ns = 0          # how late the period wait() last returned started (ns)
         self._lateness = _Ring(window)
         self._max_late = 0
 
@@ -189,6 +190,7 @@ class PeriodicScheduler:
         else:
             self._behind = 0
         late = max(0, now - deadline)
+        self.last_late_ns = late
         self._lateness.append(late)
         self._max_late = max(self._max_late, late)
         self.periods += 1

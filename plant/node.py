@@ -703,7 +703,7 @@ class PlantNode:
         while True:
             n = sched.wait()
             # the PC104 got less than a period for this deadline: counted apart (rate_monitor)
-            self.dc.plant_late = overran or time.monotonic_ns() - sched.deadline_ns(n) >= half
+            self.dc.plant_late = overran or sched.last_late_ns >= half
             self._drain(k)
             if self._done(k) and k > self._k0:
                 return k
