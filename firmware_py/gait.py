@@ -291,8 +291,26 @@ def _cart_inverse(zmp_err: np.ndarray, z_c: float, dt: float) -> np.ndarray:
     return solve_banded((1, 1), ab, rhs)
 
 
+FEEDFORWARDS: tuple[str, ...] = ("static", "dynamic")
+"""The joint PIDs' torque feedforward along a walk (plan_walk(feedforward=...)).
+
+"static" (the default): gravity and the weight at the planned ZMP. "dynamic": the inverse
+dynamics of the planned motion. Measured in the yaw scenario (in-process, seed 0, Table 1 gait, 4
+steps, plant's 20 ms-mean ground yaw moment, kg cm^2/s^2), fitting the legs' measured moment
+(no arm swing) to eq. 3's by a gain and a lag: static 1.23x, 16 ms late; dynamic 1.08x, 4 ms late
+(peak 2606 -> 2147, planned 2004): with it the legs do what the plan says. But the arm swing's
+moment still comes 12 ms late and with the servos' own shape (their onsets ~30 ms behind), and
+it used to meet legs that were late too: with arm swing the peak rises 764 -> 1055 (ratio 0.29 ->
+0.49). Arm targets learned on the plant until the shoulders tracked to 1.4 mrad (an upper bound,
+not a controller) brought it to 713-800; the legs' measured moment plus the planned arm moment
+(ideal arms) peaks at 555-663, at the touch-downs. So "dynamic" is the choice once the arm servo
+chain is planned through a model of its own; until then "static" gives the better ratio.
+"""
+
+
 def plan_walk(model: RobotModel, params: GaitParams = GaitParams(), arm_swing: bool = True,
-              com_iterations: int = 3, servo_lead_s: float | None = None) -> GaitPlan:
+              com_iterations: int = 3, servo_lead_s: float | None = None,
+              feedforward: str = "static") -> GaitPlan:
     """The walk of `params`: joint trajectories at dt, planned ZMP, yaw moment with/without arms.
 
     The arm swing must happen when eq. 5 says, but an RC servo arm trails its target by the
@@ -300,7 +318,8 @@ def plan_walk(model: RobotModel, params: GaitParams = GaitParams(), arm_swing: b
     velocity lag; 24.3 ms here, None = that), so upper_q, the targets, lead upper_motion, the
     motion eqs. 2-3 were computed with, by servo_lead_s. Measured in the yaw scenario (in-process,
     seed 0, plant-measured 20 ms-mean peak with the plant's rotor correction): 1885 -> 1228
-    kg cm^2/s^2 with it (the arms' yaw moment came ~60 ms after the plan's, the legs' ~15 ms)."""
+    kg cm^2/s^2 with it (the arms' yaw moment came ~60 ms after the plan's, the legs' ~15 ms).
+    feedforward: one of FEEDFORWARDS (tau_ff of the plan)."""
     p = params
     foot_y = model.leg_geometry.hip_y if p.foot_y_m is None else p.foot_y_m
     steps = _step_table(p, foot_y)
@@ -379,7 +398,11 @@ def plan_walk(model: RobotModel, params: GaitParams = GaitParams(), arm_swing: b
         tz = yaw_moment_eq3(masses, coms_sw, zmp_sw, p.dt)
         zmp = zmp_sw
         margin = support_margin(model, zmp, feet["L"], feet["R"], phase, runs)
-    tau_ff = plan_feedforward(model, leg_q, upper_q, pelvis, feet["L"], feet["R"], zmp, phase)
+    if feedforward not in FEEDFORWARDS:
+        raise ValueError(f"feedforward must be one of {', '.join(FEEDFORWARDS)}, got {feedforward!r}")
+    dyn = feedforward == "dynamic"
+    tau_ff = plan_feedforward(model, leg_q, upper_q, pelvis, feet["L"], feet["R"], zmp, phase,
+                              every=2 if dyn else 10, dynamic=dyn, dt=p.dt)
     lead = int(round((servo_chain_delay_s(model.hardware, p.dt) if servo_lead_s is None else servo_lead_s) / p.dt))
     upper_cmd = np.concatenate([upper_q[lead:], np.repeat(upper_q[-1:], lead, axis=0)]) if lead > 0 else upper_q
     mid = 0.5 * (feet["L"] + feet["R"])
@@ -407,17 +430,32 @@ def load_share_left(foot_L: np.ndarray, foot_R: np.ndarray, zmp: np.ndarray, pha
 
 def plan_feedforward(model: RobotModel, leg_q: np.ndarray, upper_q: np.ndarray, pelvis: np.ndarray,
                      foot_L: np.ndarray, foot_R: np.ndarray, zmp: np.ndarray, phase: np.ndarray,
-                     every: int = 10) -> np.ndarray:
-    """Quasi-static leg torques (N, 12) for the joint PIDs' feedforward along a plan: gravity and
-    the ground's load on the soles (model.static_leg_torques), computed every `every` samples and
-    interpolated (the load share jumps at lift-off and touch-down: those samples are exact)."""
+                     every: int = 10, dynamic: bool = False, dt: float = 0.001) -> np.ndarray:
+    """Leg torques (N, 12) for the joint PIDs' feedforward along a plan, computed every `every`
+    samples and interpolated (the load share jumps at lift-off and touch-down: those samples are
+    exact). Quasi-static (model.static_leg_torques): gravity and the ground's load on the soles.
+    dynamic: the inverse dynamics of the planned motion (model.dynamic_leg_torques, rates by
+    finite differences at dt), with the horizontal ground forces and the links' and rotors'
+    inertia; see FEEDFORWARDS for what it does to the yaw scenario."""
     n = leg_q.shape[0]
     share = load_share_left(foot_L, foot_R, zmp, phase)
     keys = set(range(0, n, every)) | {n - 1}
     jumps = np.flatnonzero(np.diff(phase.astype(int)) != 0)
     keys |= set(jumps.tolist()) | set((jumps + 1).tolist())
     idx = np.array(sorted(keys))
-    tau_k = np.array([model.static_leg_torques(leg_q[k], upper_q[k], pelvis[k], zmp[k], share[k]) for k in idx])
+    if dynamic:
+        upper = np.broadcast_to(upper_q, (n, len(UPPER_JOINTS)))
+        d1 = lambda x: np.gradient(x, dt, axis=0, edge_order=2)  # noqa: E731
+        rates = [(x, d1(x)) for x in (leg_q, upper, pelvis)]
+        (lq, lv), (uq, uv), (pq, pv) = rates
+        la, ua, pa = d1(lv), d1(uv), d1(pv)
+        tau_k = np.array([model.dynamic_leg_torques(model.q_full(lq[k], uq[k], pq[k]),
+                                                    model.v_full(lv[k], uv[k], pv[k]),
+                                                    model.v_full(la[k], ua[k], pa[k]), zmp[k], share[k])[0]
+                          for k in idx])
+    else:
+        tau_k = np.array([model.static_leg_torques(leg_q[k], upper_q[k], pelvis[k], zmp[k], share[k])
+                          for k in idx])
     out = np.empty((n, 12))
     for j in range(12):
         out[:, j] = np.interp(np.arange(n), idx, tau_k[:, j])

@@ -57,6 +57,7 @@ class HuroSotOptions:
     pid: PidGains | None = None           # joint PID gains (None: walk_pid_gains / stand_pid_gains)
     velocity_ff: bool = True              # feed the plan's joint speeds forward (see update)
     swing_feedback: bool = True           # walk: swing-sole pose feedback (firmware_py.swing_feedback)
+    feedforward: str = "static"           # walk: the PIDs' torque feedforward (gait.FEEDFORWARDS)
 
 
 def stand_pid_gains() -> PidGains:
@@ -124,7 +125,7 @@ class HuroSotController:
         m = self.model
         if options.motion == "walk":
             gait = options.gait if options.gait is not None else GaitParams(n_steps=options.steps)
-            self.plan: GaitPlan = plan_walk(m, gait, arm_swing=options.arm_swing)
+            self.plan: GaitPlan = plan_walk(m, gait, arm_swing=options.arm_swing, feedforward=options.feedforward)
         else:
             self.plan = plan_standing(m, options.stand_s, com_x_m=options.zmp_x_m,
                                       zmp_des_xy=(options.zmp_x_m, 0.0))

@@ -110,6 +110,9 @@ class RobotModel:
         self.standing_leg_q = np.array([pose["joints"][n] for n in LEG_JOINTS], dtype=float)
         self.standing_upper_q = np.array([pose["joints"][n] for n in UPPER_JOINTS], dtype=float)
         self.standing_base_height: float = float(pose["base_height_m"])
+        motors = self.hardware["dc_motors"]
+        self.leg_rotor_inertia = np.array([float(motors[n].get("reflected_inertia_kgm2", 0.0))
+                                           for n in LEG_JOINTS])    # kg m^2 at the joint
         self._q_legs = self.q_full(self.standing_leg_q, base_xyz=np.zeros(3))
         self._fL, self._fR = self.foot_frame["L"], self.foot_frame["R"]
         self.leg_geometry: LegGeometry = self._measure_leg_geometry()
@@ -231,6 +234,51 @@ class RobotModel:
             r = np.array([off[0], off[1], -p[2]])      # from the sole origin to the ground point
             tau -= J.T @ np.concatenate([F, np.cross(r, F)])
         return tau[6 + self.leg_idx_q - 7]
+
+    def v_full(self, leg: np.ndarray, upper: np.ndarray, base_xyz: np.ndarray) -> np.ndarray:
+        """Pinocchio velocity (or acceleration) vector from DBC-ordered joint rates and the pelvis'
+        linear rate (world = base frame: the pelvis is kept level, no angular rate)."""
+        v = np.zeros(self.model.nv)
+        v[0:3] = base_xyz
+        v[self.leg_idx_q - 1] = leg          # revolute joints: idx_v = idx_q - 1 (quaternion base)
+        v[self.upper_idx_q - 1] = upper
+        return v
+
+    def dynamic_leg_torques(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, zmp_xy: np.ndarray,
+                            share_L: float) -> tuple[np.ndarray, np.ndarray]:
+        """Inverse dynamics of a planned motion: leg joint torques (12,), N m, and the ground's
+        total wrench (6,: force, moment about the ground point below the ZMP, world axes).
+
+        RNEA gives the generalized forces of (q, v, a); the ground must supply the base rows. Each
+        loaded sole takes `share` of one wrench, its force at the sole centre shifted by the
+        ZMP's offset (as static_leg_torques), and that wrench is solved from the base rows, so
+        the horizontal forces of the body's acceleration are in it too (a quasi-static
+        feedforward has only the weight). The motors' reflected rotor inertia (datasheet) adds
+        J_r qdd at the leg joints: RNEA knows only the links.
+        """
+        m, d = self.model, self.data
+        tau = pin.rnea(m, d, q, v, a).copy()
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        pL, pR = d.oMf[self._fL].translation, d.oMf[self._fR].translation
+        s = min(1.0, max(0.0, float(share_L)))
+        off = np.asarray(zmp_xy, float) - (s * pL[:2] + (1 - s) * pR[:2])
+        A = np.zeros((6, 6))
+        maps = []
+        for fid, p, share in ((self._fL, pL, s), (self._fR, pR, 1.0 - s)):
+            if share <= 0.0:
+                continue
+            J = pin.getFrameJacobian(m, d, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            X = np.eye(6)                                    # (force, moment at the ground point)
+            X[3:, :3] = pin.skew(np.array([off[0], off[1], -p[2]]))   # -> wrench at the sole origin
+            B = share * J.T @ X
+            A += B[:6]
+            maps.append(B)
+        wrench = np.linalg.solve(A, tau[:6])
+        for B in maps:
+            tau -= B @ wrench
+        lv = self.leg_idx_q - 1
+        return tau[lv] + self.leg_rotor_inertia * a[lv], wrench
 
     # ---------------------------------------------------------------- paper's simplified models
     def upper_body_pendulum(self, axis: str = "pitch", leg_q: np.ndarray | None = None,

@@ -275,6 +275,48 @@ def test_static_feedforward_balances_the_robot(model):
     assert t[3] == pytest.approx(t[9], rel=1e-6) and abs(t[3]) > 0.3
 
 
+def test_dynamic_feedforward_at_rest_is_the_static_one(model):
+    """No motion and the ZMP below the COM: the inverse dynamics is the quasi-static balance."""
+    rng = np.random.default_rng(5)
+    zero = np.zeros(model.model.nv)
+    for share in (0.5, 1.0, 0.0, 0.3):
+        q = model.standing_leg_q + rng.uniform(-0.05, 0.05, 12)
+        base = np.array([0.0, 0.0, 0.2])
+        qf = model.q_full(q, None, base)
+        com = model.com(qf)
+        tau, wrench = model.dynamic_leg_torques(qf, zero, zero, com[:2], share)
+        np.testing.assert_allclose(tau, model.static_leg_torques(q, None, base, com[:2], share), atol=1e-9)
+        W = model.total_mass * GRAVITY
+        np.testing.assert_allclose(wrench, [0, 0, W, 0, 0, 0], atol=1e-6 * W)
+
+
+def test_dynamic_feedforward_obeys_newton_along_a_walk(model, walk):
+    """In single support: the ground's force is M (a_com + g) of the planned motion, the swing leg's
+    torques need no ground (its RNEA torques plus the rotors' J_r qdd), and the plan's dynamic
+    feedforward differs from the quasi-static one by the sway's lateral force at the hip roll."""
+    dt = walk.dt
+    d1 = lambda x: np.gradient(x, dt, axis=0, edge_order=2)  # noqa: E731
+    lv, uv, pv = d1(walk.leg_q), d1(walk.upper_motion), d1(walk.pelvis)
+    la, ua, pa = d1(lv), d1(uv), d1(pv)
+    rows = np.flatnonzero(walk.phase == PHASE_SWING_L)
+    k = int(rows[np.argmax(np.abs(pa[rows, 1]))])     # the sway's largest lateral acceleration
+    q = model.q_full(walk.leg_q[k], walk.upper_motion[k], walk.pelvis[k])
+    v = model.v_full(lv[k], uv[k], pv[k])
+    a = model.v_full(la[k], ua[k], pa[k])
+    tau, wrench = model.dynamic_leg_torques(q, v, a, walk.zmp_world[k], 0.0)
+    pin.centerOfMass(model.model, model.data, q, v, a)
+    acom = model.data.acom[0]
+    np.testing.assert_allclose(wrench[:3], model.total_mass * (acom + [0, 0, GRAVITY]), atol=1e-9)
+    assert abs(wrench[1]) > 0.5                       # the sway: a lateral force of newtons
+    rnea = pin.rnea(model.model, model.data, q, v, a)[model.leg_idx_q - 1]
+    np.testing.assert_allclose(tau[:6], rnea[:6] + model.leg_rotor_inertia[:6] * la[k, :6], atol=1e-9)
+    dyn = plan_walk(model, GaitParams(n_steps=3), feedforward="dynamic")
+    gap = np.abs(dyn.tau_ff - walk.tau_ff).max(axis=0)
+    assert gap[7] > 0.3 and gap[1] > 0.3              # hip roll, right and left: N m
+    with pytest.raises(ValueError, match="feedforward"):
+        plan_walk(model, GaitParams(n_steps=1), feedforward="computed")
+
+
 def test_walk_feedforward_follows_the_support(walk):
     assert walk.tau_ff.shape == walk.leg_q.shape
     knee_L, knee_R = walk.tau_ff[:, 3], walk.tau_ff[:, 9]
