@@ -17,6 +17,7 @@ from bus.spec import add_bus_arguments, open_bus, spec_from_args
 log = logging.getLogger(__name__)
 
 MOTIONS = ("stand", "walk")
+FEEDFORWARDS = ("static", "dynamic")    # firmware_py.gait.FEEDFORWARDS (not imported: a fast --help)
 
 
 def add_controller_arguments(p: argparse.ArgumentParser) -> None:
@@ -36,6 +37,10 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
                    help="disable the online upper-body ZMP compensation")
     g.add_argument("--no-arm-swing", dest="arm_swing", action="store_false",
                    help="disable the yaw-moment-cancelling arm swing")
+    g.add_argument("--feedforward", choices=FEEDFORWARDS, default="static",
+                   help="walk: the joint PIDs' torque feedforward, static (gravity and the weight at the "
+                        "planned ZMP, default) or dynamic (inverse dynamics of the planned motion; see "
+                        "firmware_py/gait.py FEEDFORWARDS)")
     g.add_argument("--servo-calibration", metavar="FILE|datasheet", default=None,
                    help="the Atmega's servo trim table (default: firmware_py/servo_calibration.json, "
                         "measured on the seed-0 plant build; `datasheet`: the datasheet's trims; "
@@ -67,6 +72,8 @@ def controller_argv(args: argparse.Namespace) -> list[str]:
         argv.append("--no-compensation")
     if not args.arm_swing:
         argv.append("--no-arm-swing")
+    if args.feedforward != "static":
+        argv += ["--feedforward", args.feedforward]
     if args.servo_calibration is not None:
         argv += ["--servo-calibration", args.servo_calibration]
     return argv
@@ -103,7 +110,7 @@ def build_controller(args: argparse.Namespace) -> Any:
     from firmware_py.hurosot import HuroSotController, HuroSotOptions
     return HuroSotController(HuroSotOptions(motion=args.motion, steps=args.steps, zmp_x_m=args.zmp_x_mm / 1000.0,
                                             compensation=args.compensation, arm_swing=args.arm_swing,
-                                            pivot=args.pivot))
+                                            pivot=args.pivot, feedforward=args.feedforward))
 
 
 def _paths(args: argparse.Namespace, node: str) -> tuple[str | None, str | None]:

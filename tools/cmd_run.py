@@ -16,7 +16,7 @@ from typing import Any
 
 from bus.spec import add_bus_arguments, spec_from_args
 from tools.cli import UserError
-from tools.cmd_firmware import bus_argv
+from tools.cmd_firmware import FEEDFORWARDS, bus_argv
 from tools.run_scenarios import SCENARIOS, get_scenario
 
 
@@ -35,6 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    help="baseline: no online upper-body ZMP compensation")
     p.add_argument("--no-arm-swing", dest="arm_swing", action="store_false",
                    help="baseline: no yaw-moment-cancelling arm swing")
+    p.add_argument("--feedforward", choices=FEEDFORWARDS, default="static",
+                   help="walking scenarios: the joint PIDs' torque feedforward (see `hurohil firmware --help`)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="sim seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0,
                    help="plant build (part spread, sensor noise); the shipped servo trim table is "
@@ -81,7 +83,8 @@ def main(args: argparse.Namespace) -> int:
         from tools.cmd_firmware import servo_calibration
         servo_calibration(calibration)   # one line if unusable
     opt = RunOptions(scenario=sc, out=out, mode=args.mode, compensation=args.compensation,
-                     arm_swing=args.arm_swing, controller=args.controller, duration_s=args.duration,
+                     arm_swing=args.arm_swing, feedforward=args.feedforward, controller=args.controller,
+                     duration_s=args.duration,
                      seed=args.seed, bus=spec_from_args(args), bus_argv=bus_argv(args),
                      plant_argv=plant_argv, trace_format=args.trace_format, progress=args.progress,
                      servo_calibration=calibration)
@@ -98,6 +101,8 @@ def main(args: argparse.Namespace) -> int:
     ticks = round(metrics["sim_s"] * 1000)
     if ticks:
         metrics["cpu_per_tick_us"]["recorder"] = result.recorder_cpu_s / ticks * 1e6
+    if sc.motion == "walk":
+        metrics["feedforward"] = args.feedforward
     metrics["interrupted"] = result.interrupted
     metrics["trace"] = str(result.trace)
     metrics["returncodes"] = result.returncodes

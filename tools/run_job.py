@@ -37,6 +37,7 @@ class RunOptions:
     mode: str = "lockstep"
     compensation: bool = True
     arm_swing: bool = True
+    feedforward: str = "static"            # --feedforward of the firmware (walking)
     controller: str | None = None
     duration_s: float | None = None
     seed: int = 0
@@ -97,6 +98,8 @@ class Job:
             cmd.append("--no-compensation")
         if not self.opt.arm_swing:
             cmd.append("--no-arm-swing")
+        if self.opt.feedforward != "static":
+            cmd += ["--feedforward", self.opt.feedforward]
         if self.opt.servo_calibration is not None:
             cmd += ["--servo-calibration", self.opt.servo_calibration]
         return cmd + self.bus_argv
