@@ -70,3 +70,33 @@ def test_doctor_table():
     r = hurohil("doctor")
     assert "socketcan" in r.stdout and "embedded" in r.stdout and "usable here" in r.stdout
     assert "Traceback" not in r.stderr
+
+
+def test_realtime_probe_runs_its_periods_and_restores_the_scheduler():
+    from tools.rt_probe import probe
+    r = probe(0.2)
+    # every 1 ms period of 0.2 s is run or counted missed (a stall at the end may skip past it)
+    assert 200 <= r["periods"] + r["missed"] <= 201 + r["lateness_max_us"] / 1000
+    assert 0 <= r["lateness_p50_us"] <= r["lateness_p99_us"] <= r["lateness_max_us"]
+    assert r["steal_pct"] is None or 0 <= r["steal_pct"] <= 100
+    assert r["late_beyond_slack"] == (r["lateness_p99_us"] > r["plant_slack_us"])
+    if hasattr(os, "sched_getscheduler"):
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def test_realtime_verdict_says_when_to_expect_misses():
+    from tools.rt_probe import PLANT_SLACK_US, verdict
+    calm = {"hypervisor": False, "lateness_p99_us": 80.0, "lateness_max_us": 150.0, "missed": 0,
+            "late_beyond_slack": False}
+    assert "within" in verdict(calm) and "virtual" not in verdict(calm)
+    stalled = dict(calm, hypervisor=True, lateness_p99_us=PLANT_SLACK_US + 1, late_beyond_slack=True)
+    assert "expect deadline misses" in verdict(stalled) and "virtual machine" in verdict(stalled)
+    assert "expect deadline misses" in verdict(dict(calm, missed=3))
+
+
+def test_doctor_realtime_flag():
+    r = hurohil("doctor", "--realtime", "0.2", "--json")
+    report = json.loads(r.stdout)
+    assert report["realtime"]["periods"] + report["realtime"]["missed"] >= 200
+    bad = hurohil("doctor", "--realtime", "0")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--realtime" in bad.stderr

@@ -20,6 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "channel) and every python-can interface (does its module import). Changes nothing.")
     p.add_argument("--socketcan-channel", default="vcan0", metavar="NAME",
                    help="SocketCAN channel to try (default: vcan0)")
+    p.add_argument("--realtime", type=float, nargs="?", const=2.0, default=None, metavar="S",
+                   help="also run a 1 ms loop for S seconds (default 2) and report how late it wakes, "
+                        "SCHED_FIFO permission, RT throttling and steal time: what --mode realtime can expect")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
@@ -38,7 +41,13 @@ def collect(socketcan_channel: str = "vcan0") -> dict[str, object]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.realtime is not None and not 0 < args.realtime <= 60:
+        from tools.cli import UserError
+        raise UserError(f"--realtime takes seconds in (0, 60], got {args.realtime:g}")
     report = collect(args.socketcan_channel)
+    if args.realtime is not None:
+        from tools.rt_probe import probe
+        report["realtime"] = probe(args.realtime)
     usable = report["embedded"]["ok"] or report["socketcan"]["ok"]  # type: ignore[index]
     if args.json:
         print(json.dumps(report, indent=2))
@@ -67,7 +76,31 @@ def run(args: argparse.Namespace) -> int:
     for s in report["interfaces"]:  # type: ignore[union-attr]
         it.add_row(s["name"], mark[s["importable"]], s["source"], escape(s["reason"]))
     console.print(it)
+    if "realtime" in report:
+        _print_realtime(console, report["realtime"])  # type: ignore[arg-type]
     console.print("usable here: " + (", ".join(
         n for n, ok in (("embedded bus (default)", em["ok"]), ("socketcan", sc["ok"])) if ok)  # type: ignore[index]
         or "none: see the reasons above"), markup=False)
     return 0 if usable else 1
+
+
+def _print_realtime(console, r: dict[str, object]) -> None:  # type: ignore[no-untyped-def]
+    from rich.table import Table
+
+    from tools.rt_probe import verdict
+    t = Table(title=f"real time: an idle 1 ms loop for {r['duration_s']:g} s, as the real-time plant runs it")
+    t.add_column("fact")
+    t.add_column("value", overflow="fold")
+    throttle = (f"{r['rt_runtime_us']} of every {r['rt_period_us']} us" if r["rt_runtime_us"] is not None
+                else "unknown")
+    steal = f"{r['steal_pct']:.1f} %" if r["steal_pct"] is not None else "unknown"
+    for fact, value in (("CPUs", r["cpus"]), ("scheduling", r["scheduling"]),
+                        ("RT throttling (SCHED_FIFO may run)", throttle),
+                        ("hypervisor", {True: "yes", False: "no", None: "unknown"}[r["hypervisor"]]),  # type: ignore[index]
+                        ("steal during the probe", steal),
+                        ("wake-up lateness p50 / p99 / max",
+                         f"{r['lateness_p50_us']:.0f} / {r['lateness_p99_us']:.0f} / {r['lateness_max_us']:.0f} us"),
+                        ("periods run / missed", f"{r['periods']} / {r['missed']}")):
+        t.add_row(fact, str(value))
+    console.print(t)
+    console.print(verdict(r), markup=False)
