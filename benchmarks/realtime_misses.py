@@ -26,6 +26,9 @@ bad ones p99 1-3 ms and 500-1700 overruns, with the same CPU per tick (~710 us):
 VM, not the work. Also tried, no clear change in three pairs each: the PC104 above the plant's
 priority (11 vs 9), and the plant publishing feedback k+1 right after its step, holding early
 answers for their period (the PC104's window 0.9 -> ~1.4 ms).
+The steal printed is the share of CPU time the hypervisor gave to other guests during the run
+(/proc/stat, metrics.json host_steal_pct); `hurohil doctor --realtime` measures how late a bare
+1 ms loop wakes on the machine as it is.
 Run from the repo root:  python benchmarks/realtime_misses.py [--duration 10]
 """
 from __future__ import annotations
@@ -56,7 +59,9 @@ def main() -> int:
             return 1
         m = json.loads((out / "metrics.json").read_text())
         ps = json.loads((out / "plant_summary.json").read_text())
-    print(f"real-time tilt-board, {m['sim_s']:.1f} s, load average {load0:.1f} -> {os.getloadavg()[0]:.1f}")
+    steal = m.get("host_steal_pct")
+    print(f"real-time tilt-board, {m['sim_s']:.1f} s, load average {load0:.1f} -> {os.getloadavg()[0]:.1f}, "
+          f"hypervisor steal {'-' if steal is None else f'{steal:.1f} %'} during the run")
     print(f"{'message':<12} {'misses':>7} {'periods':>8} {'rate':>7}   target < 1 %")
     for msg in ("DcMotorCmd", "ServoPulse"):
         miss, per = m["deadline_misses"][msg], m["deadline_periods"][msg]

@@ -100,3 +100,13 @@ def test_doctor_realtime_flag():
     assert report["realtime"]["periods"] + report["realtime"]["missed"] >= 200
     bad = hurohil("doctor", "--realtime", "0")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--realtime" in bad.stderr
+
+
+def test_steal_share_from_two_proc_stat_samples():
+    from tools.rt_probe import cpu_times, steal_pct
+    before = [100, 0, 50, 800, 0, 0, 0, 50, 0, 0]        # user nice system idle iowait irq softirq steal
+    after = [160, 0, 70, 900, 0, 0, 0, 70, 0, 0]
+    assert steal_pct(before, after) == 100.0 * 20 / 200
+    assert steal_pct(None, after) is None and steal_pct(before[:5], after) is None
+    now = cpu_times()
+    assert now is None or (len(now) >= 8 and steal_pct(now, now) == 0.0)

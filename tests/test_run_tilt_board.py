@@ -34,6 +34,8 @@ def test_compensation_holds_the_zmp_within_2mm_after_the_tilt(compensated):
     assert m["zmp_fsr_vs_truth_rms_mm"] <= 3.0          # the FSR estimate is what the plant did
     assert m["frames"]["malformed"] == 0 and m["frames"]["unknown"] == 0
     assert m["deadline_misses"]["DcMotorCmd"] == 0 and m["deadline_misses"]["ServoPulse"] == 0
+    steal = m["host_steal_pct"]                        # the VM's lost CPU over the run (/proc/stat)
+    assert steal is None or 0.0 <= steal <= 100.0
 
 
 def test_without_compensation_the_error_is_five_times_larger_or_it_falls(compensated, tmp_path):

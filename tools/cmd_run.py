@@ -90,10 +90,13 @@ def main(args: argparse.Namespace) -> int:
                      servo_calibration=calibration)
     job = Job(opt)
     print(f"hurohil run {sc.name}: {opt.mode} on {job.spec.describe()} -> {out}", file=sys.stderr)
+    from tools.rt_probe import cpu_times, steal_pct
+    times0 = cpu_times()
     try:
         result = job.run()
     except RuntimeError as exc:
         raise UserError(str(exc)) from None
+    steal = steal_pct(times0, cpu_times())   # a virtual machine's lost CPU: explains wall-clock figures
     metrics = compute_metrics(out, scenario=sc.name, controller=args.controller or sc.controller, mode=args.mode,
                               compensation=args.compensation, arm_swing=args.arm_swing, wall_s=result.wall_s,
                               frames_total=result.frames, judged_from_s=sc.judged_from_s(),
@@ -103,6 +106,7 @@ def main(args: argparse.Namespace) -> int:
         metrics["cpu_per_tick_us"]["recorder"] = result.recorder_cpu_s / ticks * 1e6
     if sc.motion == "walk":
         metrics["feedforward"] = args.feedforward
+    metrics["host_steal_pct"] = steal
     metrics["interrupted"] = result.interrupted
     metrics["trace"] = str(result.trace)
     metrics["returncodes"] = result.returncodes
@@ -144,7 +148,7 @@ def print_summary(m: dict[str, Any]) -> None:
                 "zmp_fsr_vs_truth_rms_mm", "yaw_moment_peak_kgcm2s2", "yaw_moment_peak_ma20ms_kgcm2s2",
                 "yaw_moment_peak_planned_kgcm2s2",
                 "steps", "heading_drift_deg", "grf_x_rms_err_N", "grf_z_rms_err_N", "zmp_margin_min_mm",
-                "hand_err_after_1s_mm", "deadline_misses", "frames", "trace"):
+                "hand_err_after_1s_mm", "deadline_misses", "host_steal_pct", "frames", "trace"):
         if key in m:
             t.add_row(key, fmt(m[key]))
     Console(stderr=False).print(t)

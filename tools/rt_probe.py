@@ -27,7 +27,7 @@ def _read_int(path: str) -> int | None:
         return None
 
 
-def _cpu_times() -> list[int] | None:
+def cpu_times() -> list[int] | None:
     """The aggregate 'cpu' line of /proc/stat (jiffies: user nice system idle iowait irq softirq
     steal ...), or None where there is none."""
     try:
@@ -35,6 +35,14 @@ def _cpu_times() -> list[int] | None:
     except (OSError, IndexError):
         return None
     return [int(v) for v in first[1:]] if first and first[0] == "cpu" else None
+
+
+def steal_pct(before: list[int] | None, after: list[int] | None) -> float | None:
+    """Share of the CPU time between two cpu_times() that the hypervisor gave to others (%)."""
+    if not before or not after or len(before) < 8 or len(after) < 8:
+        return None
+    total = sum(after) - sum(before)
+    return 100.0 * (after[7] - before[7]) / total if total > 0 else 0.0
 
 
 def _hypervisor() -> bool | None:
@@ -51,7 +59,7 @@ def probe(duration_s: float = 2.0, period_s: float = 1e-3, priority: int = 10) -
     if not 0 < duration_s <= 60:
         raise ValueError(f"the probe's duration must be in (0, 60] s, got {duration_s}")
     rt = enable_realtime(priority, quiet=True)
-    before = _cpu_times()
+    before = cpu_times()
     sched = PeriodicScheduler(period_s)
     try:
         n_periods = int(round(duration_s / period_s))
@@ -60,11 +68,7 @@ def probe(duration_s: float = 2.0, period_s: float = 1e-3, priority: int = 10) -
     finally:
         if rt.fifo:
             disable_realtime()
-    after = _cpu_times()
-    steal = None
-    if before and after and len(before) > 7 and len(after) > 7:
-        total = sum(after) - sum(before)
-        steal = 100.0 * (after[7] - before[7]) / total if total > 0 else 0.0
+    steal = steal_pct(before, cpu_times())
     st = sched.stats()
     return {
         "cpus": os.cpu_count(),
