@@ -81,7 +81,7 @@ def test_realtime_probe_runs_its_periods_and_restores_the_scheduler():
     assert r["steal_pct"] is None or 0 <= r["steal_pct"] <= 100
     assert r["late_beyond_slack"] == (r["lateness_p99_us"] > r["plant_slack_us"])
     if hasattr(os, "sched_getscheduler"):
-        assert os.sched_getscheduler(0) == os.SCHED_OTHER
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER          # as it was before
 
 
 def test_realtime_verdict_says_when_to_expect_misses():

@@ -45,6 +45,24 @@ def steal_pct(before: list[int] | None, after: list[int] | None) -> float | None
     return 100.0 * (after[7] - before[7]) / total if total > 0 else 0.0
 
 
+def _scheduling() -> tuple[int, int] | None:
+    """This process's (policy, priority), to put back after the probe."""
+    try:
+        return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    except (AttributeError, OSError):
+        return None
+
+
+def _restore(policy: tuple[int, int] | None) -> None:
+    if policy is None:
+        disable_realtime()
+        return
+    try:
+        os.sched_setscheduler(0, policy[0], os.sched_param(policy[1]))
+    except OSError:
+        disable_realtime()
+
+
 def _hypervisor() -> bool | None:
     try:
         return any(line.startswith("flags") and " hypervisor" in line
@@ -58,6 +76,7 @@ def probe(duration_s: float = 2.0, period_s: float = 1e-3, priority: int = 10) -
     scheduling facts. Lateness in us; steal_pct over the probe (None without /proc/stat)."""
     if not 0 < duration_s <= 60:
         raise ValueError(f"the probe's duration must be in (0, 60] s, got {duration_s}")
+    policy = _scheduling()
     rt = enable_realtime(priority, quiet=True)
     before = cpu_times()
     sched = PeriodicScheduler(period_s)
@@ -67,7 +86,7 @@ def probe(duration_s: float = 2.0, period_s: float = 1e-3, priority: int = 10) -
             pass
     finally:
         if rt.fifo:
-            disable_realtime()
+            _restore(policy)
     steal = steal_pct(before, cpu_times())
     st = sched.stats()
     return {
