@@ -446,10 +446,9 @@ def plan_feedforward(model: RobotModel, leg_q: np.ndarray, upper_q: np.ndarray, 
     if dynamic:
         upper = np.broadcast_to(upper_q, (n, len(UPPER_JOINTS)))
         d1 = lambda x: np.gradient(x, dt, axis=0, edge_order=2)  # noqa: E731
-        rates = [(x, d1(x)) for x in (leg_q, upper, pelvis)]
-        (lq, lv), (uq, uv), (pq, pv) = rates
+        lv, uv, pv = d1(leg_q), d1(upper), d1(pelvis)
         la, ua, pa = d1(lv), d1(uv), d1(pv)
-        tau_k = np.array([model.dynamic_leg_torques(model.q_full(lq[k], uq[k], pq[k]),
+        tau_k = np.array([model.dynamic_leg_torques(model.q_full(leg_q[k], upper[k], pelvis[k]),
                                                     model.v_full(lv[k], uv[k], pv[k]),
                                                     model.v_full(la[k], ua[k], pa[k]), zmp[k], share[k])[0]
                           for k in idx])

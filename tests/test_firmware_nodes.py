@@ -70,19 +70,25 @@ def _collect(plant: can.BusABC, want: str, tick: int, timeout: float = 2.0) -> d
     raise AssertionError(f"no {want} for tick {tick}; got {sorted(got)}")
 
 
+def _running(node, bus: can.BusABC, other: can.BusABC, announce: str):
+    """A node's lockstep loop in a thread, past its first `announce` frame; stopped and its
+    buses closed when the test is over (the fixtures' body)."""
+    th = threading.Thread(target=node._run_lockstep, daemon=True)
+    th.start()
+    _collect(other, announce, 0)
+    yield node, other
+    node.stop.set("test over")
+    th.join(timeout=5)
+    bus.shutdown()
+    other.shutdown()
+
+
 @pytest.fixture
 def pc104(channel):
     bus = open_bus(BusSpec(channel=channel))
     plant = open_bus(BusSpec(channel=channel))
     node = Pc104Node(bus, HoldController(), feedback_timeout_s=0.02, lost_plant_s=3.0)
-    th = threading.Thread(target=node._run_lockstep, daemon=True)
-    th.start()
-    _collect(plant, "Pc104Status", 0)          # the node announces itself before time starts
-    yield node, plant
-    node.stop.set("test over")
-    th.join(timeout=5)
-    bus.shutdown()
-    plant.shutdown()
+    yield from _running(node, bus, plant, "Pc104Status")   # it announces itself before time starts
 
 
 def test_pc104_answers_every_tick_with_its_tick_and_sends_the_20ms_and_10ms_frames(pc104):
@@ -164,14 +170,7 @@ def atmega(channel):
     bus = open_bus(BusSpec(channel=channel))
     other = open_bus(BusSpec(channel=channel))     # the PC104 and the plant, as the test plays them
     node = AtmegaNode(bus, LinearConverter(), lost_pc104_s=3.0)
-    th = threading.Thread(target=node._run_lockstep, daemon=True)
-    th.start()
-    _collect(other, "AtmegaStatus", 0)             # INIT announcements before time starts
-    yield node, other
-    node.stop.set("test over")
-    th.join(timeout=5)
-    bus.shutdown()
-    other.shutdown()
+    yield from _running(node, bus, other, "AtmegaStatus")  # INIT announcements before time starts
 
 
 def test_atmega_answers_each_target_with_pulses_of_the_same_tick(atmega):

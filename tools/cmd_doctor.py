@@ -41,13 +41,17 @@ def collect(socketcan_channel: str = "vcan0") -> dict[str, object]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.realtime is not None and not 0 < args.realtime <= 60:
+    realtime = None
+    if args.realtime is not None:            # first: a quiet process, and a bad value fails at once
         from tools.cli import UserError
-        raise UserError(f"--realtime takes seconds in (0, 60], got {args.realtime:g}")
-    report = collect(args.socketcan_channel)
-    if args.realtime is not None:
         from tools.rt_probe import probe
-        report["realtime"] = probe(args.realtime)
+        try:
+            realtime = probe(args.realtime)
+        except ValueError as exc:
+            raise UserError(f"--realtime: {exc}") from None
+    report = collect(args.socketcan_channel)
+    if realtime is not None:
+        report["realtime"] = realtime
     usable = report["embedded"]["ok"] or report["socketcan"]["ok"]  # type: ignore[index]
     if args.json:
         print(json.dumps(report, indent=2))
