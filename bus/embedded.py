@@ -27,6 +27,9 @@ Delivery rules (tested in tests/test_embedded_bus*.py):
 - every other bus on the channel gets each frame; the sender gets its own frames only with
   ``receive_own_messages=True``, then flagged ``is_rx=False`` (like socketcan). Frames of one
   sender keep their order; frames of different senders have no global order (vcan has one);
+- a frame's ``timestamp`` is the wall clock (``time.time()``) when it was sent, the same at
+  every receiver and on the own echo, as vcan stamps a frame in the sender's write: it says when
+  the frame was on the bus, not how late a receiver read it (a recorder may read in batches);
 - a bus opened with ``fd=False`` neither sends nor receives CAN FD frames (like a classical
   socketcan socket);
 - peers are discovered by re-listing the channel directory only when its mtime changed (checked
@@ -102,10 +105,12 @@ _FAIR_BATCH = 64                      # frames served before looking for newly r
 _SPIN_MAX_US = 1000.0                 # cap on spin_us: a spin is a bounded wait, never a busy loop
 _FLT_SUFFIX = ".flt"                  # a bus's published receive filters, next to its door
 
-# Wire format: u32 arbitration id, u8 flags, u8 dlc, u8 magic, then the payload bytes.
-_HDR = struct.Struct("<IBBB")
+# Wire format: u32 arbitration id, u8 flags, u8 dlc, u8 magic, f64 send time (time.time(), s),
+# then the payload bytes. The magic names the format (0xC7 was the same without the send time):
+# a bus of another format is counted malformed, not misread.
+_HDR = struct.Struct("<IBBBd")
 _HDR_LEN = _HDR.size
-_MAGIC = 0xC7
+_MAGIC = 0xC8
 _F_EXT, _F_RTR, _F_ERR, _F_FD, _F_BRS, _F_ESI, _F_OWN = 1, 2, 4, 8, 16, 32, 64
 _MAX_DGRAM = _HDR_LEN + 64
 # flags byte -> (extended, remote, error, fd, brs, esi, is_rx), precomputed for the receive path
@@ -669,12 +674,17 @@ class EmbeddedBus(can.BusABC):
                  | (is_fd << 3) | (msg.bitrate_switch << 4) | (msg.error_state_indicator << 5))
         if msg.is_remote_frame:
             data = b""
-        try:
-            frame = _HDR.pack(msg.arbitration_id, flags, msg.dlc, _MAGIC) + data
-        except (struct.error, TypeError):
-            raise can.CanOperationError(f"frame not sendable: arbitration_id={msg.arbitration_id!r}, "
-                                        f"dlc={msg.dlc!r} (need 0..0x1FFFFFFF and 0..255)") from None
         with self._lock:
+            # the send time is the frame's timestamp at every receiver (vcan's: the kernel stamps
+            # a vcan frame in the sender's write), so it says when the frame was on the bus, not
+            # when a receiver got round to reading it; taken under the lock, a sender's stamps
+            # follow its frames' order
+            stamp = time.time()
+            try:
+                frame = _HDR.pack(msg.arbitration_id, flags, msg.dlc, _MAGIC, stamp) + data
+            except (struct.error, TypeError):
+                raise can.CanOperationError(f"frame not sendable: arbitration_id={msg.arbitration_id!r}, "
+                                            f"dlc={msg.dlc!r} (need 0..0x1FFFFFFF and 0..255)") from None
             now = time.monotonic()
             if now >= self._next_check:
                 self._next_check = now + _RESCAN_S
@@ -717,7 +727,7 @@ class EmbeddedBus(can.BusABC):
             if own is not None and (self._own_accept is None
                                     or _entries_match(self._own_accept, arb_id, flags & _F_EXT)):
                 try:
-                    own.send(_HDR.pack(msg.arbitration_id, flags | _F_OWN, msg.dlc, _MAGIC) + data)
+                    own.send(_HDR.pack(msg.arbitration_id, flags | _F_OWN, msg.dlc, _MAGIC, stamp) + data)
                 except OSError:
                     self._own_dropped += 1
 
@@ -833,7 +843,6 @@ class EmbeddedBus(can.BusABC):
                 except (OSError, ValueError):  # closed under us by shutdown() from another thread
                     return None
                 continue
-            stamp = time.time()
             if not _HDR_LEN <= len(raw) <= _MAX_DGRAM or raw[6] != _MAGIC:
                 if raw == _BYE:
                     del ready[self._ri - 1]
@@ -842,7 +851,7 @@ class EmbeddedBus(can.BusABC):
                 else:
                     self._malformed += 1
                 continue
-            arb_id, flags, dlc, _ = _HDR.unpack_from(raw)
+            arb_id, flags, dlc, _, stamp = _HDR.unpack_from(raw)
             ext, rtr, err, is_fd, brs, esi, is_rx = _FLAG_TABLE[flags]
             if is_fd and not self._fd:
                 continue

@@ -266,14 +266,17 @@ def test_reply_to_a_newcomers_first_frame_always_reaches_it(cfg):
                 assert reply is not None and reply.arbitration_id == 0x3
 
 
-def test_receive_timestamps_are_wall_clock_at_receipt(cfg):
-    with can.Bus(**cfg) as a, can.Bus(**cfg) as b:
+def test_timestamps_are_the_wall_clock_send_time(cfg):
+    """As on vcan (stamped in the sender's write): a frame read late keeps the time it was sent."""
+    with can.Bus(**cfg, receive_own_messages=True) as a, can.Bus(**cfg) as b:
         wait_peers(a, 1)
         before = time.time()
         a.send(can.Message(arbitration_id=1, data=b"x"))
-        msg = b.recv(timeout=2)
-        after = time.time()
-    assert msg is not None and before <= msg.timestamp <= after
+        sent = time.time()
+        time.sleep(0.2)
+        msg, own = b.recv(timeout=2), a.recv(timeout=2)
+    assert msg is not None and before <= msg.timestamp <= sent
+    assert own is not None and not own.is_rx and own.timestamp == msg.timestamp
 
 
 def test_filters_at_open_and_at_run_time(cfg, peers):

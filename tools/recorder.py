@@ -10,11 +10,14 @@ times) orders them. The embedded bus delivers each sender's frames in order but 
 across senders (a sender can be preempted between its peers), so frames are held until the
 plant is HOLD_TICKS ticks further (checked once per batch of frames read), then written; the
 trace is the same from run to run. Frames without a Tick signal belong to the newest tick. In real time frames keep
-their receive timestamps (wall clock) and are written at once.
+their bus timestamps (wall clock; on the embedded bus the send time, as on vcan) and are written in
+timestamp order once they are REALTIME_HOLD_S older than the newest frame read.
 """
 from __future__ import annotations
 
+import bisect
 import logging
+import operator
 import struct
 import threading
 import time
@@ -31,13 +34,15 @@ from tools.trace_writers import open_writer
 
 log = logging.getLogger(__name__)
 _TICK = struct.Struct("<I")
+_stamp_of = operator.attrgetter("timestamp")
 
 PC104_PHASE_S = 520e-6    # after the plant's largest per-tick burst (feedback + status, 509 us)
 ATMEGA_PHASE_S = 620e-6   # after the UpperBodyTarget it answers
 SENDER_PHASE_S = {"PLANT": 0.0, "PC104": PC104_PHASE_S, "ATMEGA": ATMEGA_PHASE_S}
 HOLD_TICKS = 50           # frames are written once the plant is this many ticks further
 MAX_AHEAD_TICKS = 1000    # a Tick further ahead of the plant's than this is garbage: use the plant's
-LOCKSTEP_BATCH_S = 0.005  # lockstep: drain the queue, then let frames pile up this long (see _loop)
+BATCH_S = 0.005           # drain the queue, then let frames pile up this long (see _loop)
+REALTIME_HOLD_S = 0.02    # real time: a frame is written once the newest read is this much younger
 MAX_BATCH = 128           # frames read before they are handled (the rest stay queued meanwhile)
 
 
@@ -53,7 +58,8 @@ class TraceRecorder:
         self.codec = codec or Codec()
         self.bitrate = bitrate
         self.data_bitrate = data_bitrate
-        self.batch_s = (LOCKSTEP_BATCH_S if lockstep else 0.0) if batch_s is None else float(batch_s)
+        self.batch_s = BATCH_S if batch_s is None else float(batch_s)
+        self._rt_held: list[can.Message] = []     # real time: read, not yet written (see _write_realtime)
         self.writer = open_writer(self.path)
         self._write_many = getattr(self.writer, "write_many", None) or self._write_each
         self.frames = 0
@@ -103,8 +109,10 @@ class TraceRecorder:
         SCHED_OTHER, the nodes SCHED_FIFO) that read its whole backlog before handling any of it
         left the senders' queues filling at the full frame rate meanwhile, and in loaded runs
         they overflowed (frames dropped); handled as read, a queue only grows by the difference
-        of the two rates. From tick 1 on (see below). Real time: every frame at once (its
-        receive timestamp is the trace's)."""
+        of the two rates. From tick 1 on (see below). Real time the same: the stamps are the
+        bus's (the send time on the embedded bus), so reading late does not move them, and the
+        thread woke for every frame before (~6 a tick, ~110 us of CPU a tick on the cores the
+        real-time nodes need)."""
         recv = self.bus.recv
         cpu0 = time.thread_time()
         try:
@@ -203,7 +211,9 @@ class TraceRecorder:
             if direct:
                 if lockstep:
                     msg.timestamp = 0.0
-                self._write_many((msg,))
+                    self._write_many((msg,))
+                else:
+                    self._rt_held.append(msg)
             elif kind[1]:
                 k = tick_of(data)[0]
                 add(k if k <= tick + MAX_AHEAD_TICKS else tick + MAX_AHEAD_TICKS, msg, kind[2], kind[3])
@@ -211,6 +221,23 @@ class TraceRecorder:
                 add(tick, msg, kind[2], kind[3])
         if flush_to is not None:
             self._flush(upto_s=(flush_to - HOLD_TICKS) * 1e-3)
+        if self._rt_held:
+            self._write_realtime(final=False)
+
+    def _write_realtime(self, final: bool) -> None:
+        """Write the held real-time frames in timestamp order, those REALTIME_HOLD_S older than
+        the newest (all when final). Different senders' frames reach a reader in no global order
+        (a sender can be preempted between its stamp and its write), so a batch is sorted, and
+        the youngest frames wait for peers that may still deliver older ones."""
+        held = self._rt_held
+        held.sort(key=_stamp_of)
+        if final:
+            cut = len(held)
+        else:
+            cut = bisect.bisect_right(held, held[-1].timestamp - REALTIME_HOLD_S, key=_stamp_of)
+        if cut:
+            self._write_many(held[:cut])
+            del held[:cut]
 
     def _write_each(self, msgs: "list[can.Message] | tuple[can.Message, ...]") -> None:
         for msg in msgs:
@@ -231,4 +258,6 @@ class TraceRecorder:
         while (msg := self.bus.recv(timeout=0.05)) is not None:
             self.on_frame(msg)
         self._flush()
+        if self._rt_held:
+            self._write_realtime(final=True)
         self.writer.stop()
