@@ -26,16 +26,20 @@ bad ones p99 1-3 ms and 500-1700 overruns, with the same CPU per tick (~710 us):
 VM, not the work. Also tried, no clear change in three pairs each: the PC104 above the plant's
 priority (11 vs 9), and the plant publishing feedback k+1 right after its step, holding early
 answers for their period (the PC104's window 0.9 -> ~1.4 ms).
+After the recorder's batched reading (2026-12-14 evening; frames carry their send time): in a quiet
+spell (steal 0-0.1 %) three runs gave DcMotorCmd 0.36 / 0.28 / 0.43 %, ServoPulse 0, recorder CPU
+66-72 us/tick (was 128-144); minutes later, steal 1.5-12.7 %: 2.95-21.6 %, the old tree alike.
 The steal printed is the share of CPU time the hypervisor gave to other guests during the run
 (/proc/stat, metrics.json host_steal_pct); `hurohil doctor --realtime` measures how late a bare
 1 ms loop wakes on the machine as it is.
-Run from the repo root:  python benchmarks/realtime_misses.py [--duration 10]
+Run from the repo root:  python benchmarks/realtime_misses.py [--duration 10] [--repeats 3]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -44,37 +48,62 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=10.0)
-    args = ap.parse_args()
+def one_run(duration_s: float) -> dict | None:
+    """One `hurohil run tilt-board --mode realtime`: its metrics and the plant's summary."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "rt"
-        load0 = os.getloadavg()[0]
         proc = subprocess.run([sys.executable, "-m", "tools.cli", "run", "tilt-board", "--mode", "realtime",
-                               "--duration", str(args.duration), "--out", str(out), "--no-progress", "--no-plots"],
+                               "--duration", str(duration_s), "--out", str(out), "--no-progress", "--no-plots"],
                               cwd=ROOT, capture_output=True, text=True)
         if proc.returncode != 0:
             print(proc.stderr[-2000:], file=sys.stderr)
-            return 1
+            return None
         m = json.loads((out / "metrics.json").read_text())
         ps = json.loads((out / "plant_summary.json").read_text())
-    steal = m.get("host_steal_pct")
-    print(f"real-time tilt-board, {m['sim_s']:.1f} s, load average {load0:.1f} -> {os.getloadavg()[0]:.1f}, "
-          f"hypervisor steal {'-' if steal is None else f'{steal:.1f} %'} during the run")
-    print(f"{'message':<12} {'misses':>7} {'periods':>8} {'rate':>7}   target < 1 %")
-    for msg in ("DcMotorCmd", "ServoPulse"):
-        miss, per = m["deadline_misses"][msg], m["deadline_periods"][msg]
-        print(f"{msg:<12} {miss:>7} {per:>8} {miss / max(per, 1):>7.2%}")
-    after = m.get("deadline_misses_after_plant_overrun", {}).get("DcMotorCmd", 0)
-    dc_miss = m["deadline_misses"]["DcMotorCmd"]
-    print(f"DcMotorCmd misses right after a plant overrun: {after}; the others: {dc_miss - after} "
-          f"({(dc_miss - after) / max(m['deadline_periods']['DcMotorCmd'], 1):.2%})")
-    print(f"firmware task misses: pc104 {m['deadline_misses']['pc104_task']}, atmega {m['deadline_misses']['atmega_task']}")
+    per = m["deadline_periods"]
+    miss = m["deadline_misses"]
     rt = ps.get("realtime", {})
-    print(f"plant: CPU {ps.get('cpu_per_tick_us', 0):.0f} us/tick, physics step p50 {ps.get('step_p50_us', 0):.0f} us, "
-          f"overruns {rt.get('step_overruns')}, lateness p50 {rt.get('lateness_p50_us', 0):.0f} us p99 "
-          f"{rt.get('lateness_p99_us', 0):.0f} us, {rt.get('scheduling', '')}")
+    after = m.get("deadline_misses_after_plant_overrun", {}).get("DcMotorCmd", 0)
+    return {"dc_pct": 100 * miss["DcMotorCmd"] / max(per["DcMotorCmd"], 1),
+            "dc_after_overrun_pct": 100 * after / max(per["DcMotorCmd"], 1),
+            "servo_pct": 100 * miss["ServoPulse"] / max(per["ServoPulse"], 1),
+            "task_misses": miss["pc104_task"] + miss["atmega_task"],
+            "steal_pct": m.get("host_steal_pct") or 0.0,
+            "cpu_us": m.get("cpu_per_tick_us", {}),
+            "step_p50_us": ps.get("step_p50_us", 0.0), "overruns": rt.get("step_overruns", 0),
+            "lateness_p99_us": rt.get("lateness_p99_us", 0.0), "scheduling": rt.get("scheduling", "")}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--repeats", type=int, default=3, help="runs, one after the other (default 3); medians printed")
+    args = ap.parse_args()
+    if args.repeats < 1 or args.duration <= 0:
+        print("realtime_misses: --repeats must be >= 1 and --duration > 0", file=sys.stderr)
+        return 2
+    load0 = os.getloadavg()[0]
+    print(f"real-time tilt-board, {args.duration:g} s x {args.repeats} runs (target: DcMotorCmd and ServoPulse < 1 %)")
+    print(f"{'run':>3} {'DcMotorCmd':>10} {'of which after':>15} {'ServoPulse':>10} {'steal':>6} {'plant':>6} "
+          f"{'pc104':>6} {'atmega':>6} {'recorder':>8} {'step p50':>8} {'overruns':>8} {'lateness p99':>12}")
+    print(f"{'':>3} {'misses':>10} {'plant overrun':>15} {'misses':>10} {'':>6} {'CPU us per tick':^31} {'us':>8} "
+          f"{'':>8} {'us':>12}")
+    runs = []
+    for i in range(args.repeats):
+        r = one_run(args.duration)
+        if r is None:
+            return 1
+        runs.append(r)
+        c = r["cpu_us"]
+        print(f"{i + 1:>3} {r['dc_pct']:>9.2f}% {r['dc_after_overrun_pct']:>14.2f}% {r['servo_pct']:>9.2f}% "
+              f"{r['steal_pct']:>5.1f}% {c.get('plant', 0):>6.0f} {c.get('pc104', 0):>6.0f} {c.get('atmega', 0):>6.0f} "
+              f"{c.get('recorder', 0):>8.0f} {r['step_p50_us']:>8.0f} {r['overruns']:>8} {r['lateness_p99_us']:>12.0f}",
+              flush=True)
+    med = lambda k: statistics.median(r[k] for r in runs)  # noqa: E731
+    below = sum(r["dc_pct"] < 1 and r["servo_pct"] < 1 for r in runs)
+    print(f"median: DcMotorCmd {med('dc_pct'):.2f} %, ServoPulse {med('servo_pct'):.2f} %, steal {med('steal_pct'):.1f} %; "
+          f"{below} of {len(runs)} runs below 1 % on both; firmware task misses {sum(r['task_misses'] for r in runs)}; "
+          f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f}; plant {runs[0]['scheduling']}")
     return 0
 
 
