@@ -48,12 +48,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def one_run(duration_s: float) -> dict | None:
+def one_run(duration_s: float, idle_poll: bool) -> dict | None:
     """One `hurohil run tilt-board --mode realtime`: its metrics and the plant's summary."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "rt"
         proc = subprocess.run([sys.executable, "-m", "tools.cli", "run", "tilt-board", "--mode", "realtime",
-                               "--duration", str(duration_s), "--out", str(out), "--no-progress", "--no-plots"],
+                               "--duration", str(duration_s), "--out", str(out), "--no-progress", "--no-plots",
+                               "--idle-poll" if idle_poll else "--no-idle-poll"],
                               cwd=ROOT, capture_output=True, text=True)
         if proc.returncode != 0:
             print(proc.stderr[-2000:], file=sys.stderr)
@@ -64,12 +65,12 @@ def one_run(duration_s: float) -> dict | None:
     miss = m["deadline_misses"]
     rt = ps.get("realtime", {})
     after = m.get("deadline_misses_after_plant_overrun", {}).get("DcMotorCmd", 0)
-    return {"dc_pct": 100 * miss["DcMotorCmd"] / max(per["DcMotorCmd"], 1),
+    return {"idle_poll": idle_poll, "dc_pct": 100 * miss["DcMotorCmd"] / max(per["DcMotorCmd"], 1),
             "dc_after_overrun_pct": 100 * after / max(per["DcMotorCmd"], 1),
             "servo_pct": 100 * miss["ServoPulse"] / max(per["ServoPulse"], 1),
             "task_misses": miss["pc104_task"] + miss["atmega_task"],
             "steal_pct": m.get("host_steal_pct") or 0.0,
-            "cpu_us": m.get("cpu_per_tick_us", {}),
+            "cpu_us": m.get("cpu_per_tick_us", {}), "plant_cpu": m.get("cpu_per_tick_us", {}).get("plant", 0.0),
             "step_p50_us": ps.get("step_p50_us", 0.0), "overruns": rt.get("step_overruns", 0),
             "lateness_p99_us": rt.get("lateness_p99_us", 0.0), "scheduling": rt.get("scheduling", "")}
 
@@ -77,33 +78,40 @@ def one_run(duration_s: float) -> dict | None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--repeats", type=int, default=3, help="runs, one after the other (default 3); medians printed")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per setting (default 3); medians printed")
+    ap.add_argument("--idle-poll", choices=("on", "off", "both"), default="both",
+                    help="tools/idle_poll.py during the runs: on, off, or both alternated (default)")
     args = ap.parse_args()
     if args.repeats < 1 or args.duration <= 0:
         print("realtime_misses: --repeats must be >= 1 and --duration > 0", file=sys.stderr)
         return 2
     load0 = os.getloadavg()[0]
-    print(f"real-time tilt-board, {args.duration:g} s x {args.repeats} runs (target: DcMotorCmd and ServoPulse < 1 %)")
-    print(f"{'run':>3} {'DcMotorCmd':>10} {'of which after':>15} {'ServoPulse':>10} {'steal':>6} {'plant':>6} "
+    settings = {"on": [True], "off": [False], "both": [False, True]}[args.idle_poll]
+    print(f"real-time tilt-board, {args.duration:g} s x {args.repeats} runs per setting "
+          "(target: DcMotorCmd and ServoPulse < 1 %)")
+    print(f"{'run':>3} {'poll':>4} {'DcMotorCmd':>10} {'of which after':>15} {'ServoPulse':>10} {'steal':>6} {'plant':>6} "
           f"{'pc104':>6} {'atmega':>6} {'recorder':>8} {'step p50':>8} {'overruns':>8} {'lateness p99':>12}")
-    print(f"{'':>3} {'misses':>10} {'plant overrun':>15} {'misses':>10} {'':>6} {'CPU us per tick':^31} {'us':>8} "
+    print(f"{'':>3} {'':>4} {'misses':>10} {'plant overrun':>15} {'misses':>10} {'':>6} {'CPU us per tick':^31} {'us':>8} "
           f"{'':>8} {'us':>12}")
     runs = []
-    for i in range(args.repeats):
-        r = one_run(args.duration)
+    for i in range(args.repeats * len(settings)):
+        r = one_run(args.duration, settings[i % len(settings)])
         if r is None:
             return 1
         runs.append(r)
         c = r["cpu_us"]
-        print(f"{i + 1:>3} {r['dc_pct']:>9.2f}% {r['dc_after_overrun_pct']:>14.2f}% {r['servo_pct']:>9.2f}% "
+        print(f"{i + 1:>3} {'on' if r['idle_poll'] else 'off':>4} {r['dc_pct']:>9.2f}% {r['dc_after_overrun_pct']:>14.2f}% {r['servo_pct']:>9.2f}% "
               f"{r['steal_pct']:>5.1f}% {c.get('plant', 0):>6.0f} {c.get('pc104', 0):>6.0f} {c.get('atmega', 0):>6.0f} "
               f"{c.get('recorder', 0):>8.0f} {r['step_p50_us']:>8.0f} {r['overruns']:>8} {r['lateness_p99_us']:>12.0f}",
               flush=True)
-    med = lambda k: statistics.median(r[k] for r in runs)  # noqa: E731
-    below = sum(r["dc_pct"] < 1 and r["servo_pct"] < 1 for r in runs)
-    print(f"median: DcMotorCmd {med('dc_pct'):.2f} %, ServoPulse {med('servo_pct'):.2f} %, steal {med('steal_pct'):.1f} %; "
-          f"{below} of {len(runs)} runs below 1 % on both; firmware task misses {sum(r['task_misses'] for r in runs)}; "
-          f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f}; plant {runs[0]['scheduling']}")
+    for setting in settings:
+        rs = [r for r in runs if r["idle_poll"] == setting]
+        med = lambda k: statistics.median(r[k] for r in rs)  # noqa: E731
+        below = sum(r["dc_pct"] < 1 and r["servo_pct"] < 1 for r in rs)
+        print(f"idle poll {'on' if setting else 'off':>3}, median: DcMotorCmd {med('dc_pct'):.2f} %, ServoPulse "
+              f"{med('servo_pct'):.2f} %, steal {med('steal_pct'):.1f} %, plant CPU {med('plant_cpu'):.0f} us/tick; "
+              f"{below} of {len(rs)} runs below 1 % on both; firmware task misses {sum(r['task_misses'] for r in rs)}")
+    print(f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f}; plant {runs[0]['scheduling']}")
     return 0
 
 

@@ -1,5 +1,5 @@
 """The trace recorder in real time: it reads in batches, yet every frame keeps its send time and
-the trace comes out in timestamp order, with nothing lost."""
+the trace comes out in timestamp order (the senders' streams merged), with nothing lost."""
 from __future__ import annotations
 
 import threading
@@ -15,7 +15,8 @@ def _sender(cfg: dict, arb_id: int, n: int, sent: list, start: threading.Event) 
         deadline = time.monotonic() + 5
         while len(bus.peers()) < 2 and time.monotonic() < deadline:   # the recorder and the other sender
             time.sleep(0.01)
-        start.wait(5)
+        bus.send(can.Message(arbitration_id=arb_id, data=(0xFFFFFFFF).to_bytes(4, "little"), is_extended_id=False))
+        start.wait(5)      # a first frame from each sender before the run: the recorder knows both
         for i in range(n):
             t0 = time.time()
             bus.send(can.Message(arbitration_id=arb_id, data=i.to_bytes(4, "little"), is_extended_id=False))
@@ -41,8 +42,8 @@ def test_realtime_trace_is_batched_in_send_time_order(tmp_path, channel):
             t.join(10)
         time.sleep(0.1)
         rec.stop()
-    frames = list(can.BLFReader(str(path)))
-    assert len(frames) == rec.frames == 2000
+    frames = [f for f in can.BLFReader(str(path)) if f.data[:4] != b"\xff\xff\xff\xff"]
+    assert len(frames) == rec.frames - 2 == 2000
     stamps = [f.timestamp for f in frames]
     assert stamps == sorted(stamps)
     window = {(aid, i): (lo, hi) for aid, i, lo, hi in sent}

@@ -86,3 +86,24 @@ def test_trace_check_names_the_message_and_time_of_frames_removed_from_the_run_t
     assert proc.returncode == 1
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("EncoderFeedback")]
     assert lines and "t=3.00" in lines[0], proc.stdout[-2000:]
+
+
+def test_a_realtime_run_reports_misses_per_message_polls_idle_cpus_and_stamps_send_times(tmp_path):
+    """The wall-clock run (shortened to 2 s): misses counted per message against the periods due,
+    idle polling on by default and gone afterwards, and a trace in send-time order."""
+    out = tmp_path / "rt"
+    m = _run(out, "--mode", "realtime", "--duration", "2", "--no-plots")
+    assert m["mode"] == "realtime" and m["idle_poll"] is True and m["fell"] is False
+    assert m["deadline_periods"] == {"DcMotorCmd": 2000, "ServoPulse": 100}
+    for msg in ("DcMotorCmd", "ServoPulse"):
+        assert 0 <= m["deadline_misses"][msg] <= m["deadline_periods"][msg]
+    left = subprocess.run(["pgrep", "-f", "tools.idle_poll"], capture_output=True, text=True).stdout.split()
+    assert left == []
+    frames = list(can.BLFReader(str(out / "trace.blf")))
+    stamps = [f.timestamp for f in frames]
+    assert len(stamps) > 2000 * 5 and 1.5 <= stamps[-1] - stamps[0] <= 60   # wall-clock s, not sim
+    for aid in {f.arbitration_id for f in frames}:   # each message in its sender's order ...
+        own = [f.timestamp for f in frames if f.arbitration_id == aid]
+        assert own == sorted(own)
+    inversions = sum(b < a for a, b in zip(stamps, stamps[1:]))
+    assert inversions <= len(stamps) // 1000          # ... and the senders merged in time order

@@ -52,6 +52,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--trace-format", choices=("blf", "asc"), default="blf")
     p.add_argument("--no-plots", dest="plots", action="store_false")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--idle-poll", action=argparse.BooleanOptionalAction, default=None,
+                   help="keep every CPU busy at SCHED_IDLE for the run so a virtual CPU never halts "
+                        "(tools/idle_poll.py; default: on in real time, off in lockstep)")
     add_bus_arguments(p)
     p.set_defaults(func=main)
 
@@ -87,7 +90,8 @@ def main(args: argparse.Namespace) -> int:
                      duration_s=args.duration,
                      seed=args.seed, bus=spec_from_args(args), bus_argv=bus_argv(args),
                      plant_argv=plant_argv, trace_format=args.trace_format, progress=args.progress,
-                     servo_calibration=calibration)
+                     servo_calibration=calibration,
+                     idle_poll=args.mode == "realtime" if args.idle_poll is None else args.idle_poll)
     job = Job(opt)
     print(f"hurohil run {sc.name}: {opt.mode} on {job.spec.describe()} -> {out}", file=sys.stderr)
     from tools.rt_probe import cpu_times, steal_pct
@@ -107,6 +111,7 @@ def main(args: argparse.Namespace) -> int:
     if sc.motion == "walk":
         metrics["feedforward"] = args.feedforward
     metrics["host_steal_pct"] = steal
+    metrics["idle_poll"] = opt.idle_poll
     metrics["interrupted"] = result.interrupted
     metrics["trace"] = str(result.trace)
     metrics["returncodes"] = result.returncodes
@@ -151,4 +156,6 @@ def print_summary(m: dict[str, Any]) -> None:
                 "hand_err_after_1s_mm", "deadline_misses", "host_steal_pct", "frames", "trace"):
         if key in m:
             t.add_row(key, fmt(m[key]))
+        if key == "host_steal_pct" and m.get("mode") == "realtime" and "idle_poll" in m:
+            t.add_row("idle_poll", fmt(m["idle_poll"]))
     Console(stderr=False).print(t)

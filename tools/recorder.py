@@ -11,17 +11,17 @@ across senders (a sender can be preempted between its peers), so frames are held
 plant is HOLD_TICKS ticks further (checked once per batch of frames read), then written; the
 trace is the same from run to run. Frames without a Tick signal belong to the newest tick. In real time frames keep
 their bus timestamps (wall clock; on the embedded bus the send time, as on vcan) and are written in
-timestamp order once they are REALTIME_HOLD_S older than the newest frame read.
+timestamp order by merging the senders' streams (see _write_realtime).
 """
 from __future__ import annotations
 
-import bisect
+import heapq
 import logging
 import operator
 import struct
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 import can
@@ -42,7 +42,7 @@ SENDER_PHASE_S = {"PLANT": 0.0, "PC104": PC104_PHASE_S, "ATMEGA": ATMEGA_PHASE_S
 HOLD_TICKS = 50           # frames are written once the plant is this many ticks further
 MAX_AHEAD_TICKS = 1000    # a Tick further ahead of the plant's than this is garbage: use the plant's
 BATCH_S = 0.005           # drain the queue, then let frames pile up this long (see _loop)
-REALTIME_HOLD_S = 0.02    # real time: a frame is written once the newest read is this much younger
+REALTIME_STALE_S = 0.5   # real time: a sender this far behind the newest frame holds no one back
 MAX_BATCH = 128           # frames read before they are handled (the rest stay queued meanwhile)
 
 
@@ -59,7 +59,10 @@ class TraceRecorder:
         self.bitrate = bitrate
         self.data_bitrate = data_bitrate
         self.batch_s = BATCH_S if batch_s is None else float(batch_s)
-        self._rt_held: list[can.Message] = []     # real time: read, not yet written (see _write_realtime)
+        # real time: per sender (DBC node), frames read and not yet written, and the newest stamp
+        self._rt_queues: dict[str, deque[can.Message]] = {}
+        self._rt_newest: dict[str, float] = {}
+        self._sender_of = {m.frame_id: (m.senders or ["?"])[0] for m in self.codec.db.messages}
         self.writer = open_writer(self.path)
         self._write_many = getattr(self.writer, "write_many", None) or self._write_each
         self.frames = 0
@@ -213,7 +216,12 @@ class TraceRecorder:
                     msg.timestamp = 0.0
                     self._write_many((msg,))
                 else:
-                    self._rt_held.append(msg)
+                    sender = self._sender_of.get(aid, "?")
+                    q = self._rt_queues.get(sender)
+                    if q is None:
+                        q = self._rt_queues[sender] = deque()
+                    q.append(msg)
+                    self._rt_newest[sender] = msg.timestamp
             elif kind[1]:
                 k = tick_of(data)[0]
                 add(k if k <= tick + MAX_AHEAD_TICKS else tick + MAX_AHEAD_TICKS, msg, kind[2], kind[3])
@@ -221,23 +229,38 @@ class TraceRecorder:
                 add(tick, msg, kind[2], kind[3])
         if flush_to is not None:
             self._flush(upto_s=(flush_to - HOLD_TICKS) * 1e-3)
-        if self._rt_held:
+        if self._rt_newest:
             self._write_realtime(final=False)
 
     def _write_realtime(self, final: bool) -> None:
-        """Write the held real-time frames in timestamp order, those REALTIME_HOLD_S older than
-        the newest (all when final). Different senders' frames reach a reader in no global order
-        (a sender can be preempted between its stamp and its write), so a batch is sorted, and
-        the youngest frames wait for peers that may still deliver older ones."""
-        held = self._rt_held
-        held.sort(key=_stamp_of)
+        """Write the real-time frames every sender has moved past, merged in timestamp order.
+
+        Each sender's frames arrive in their own order, but the streams of different senders reach
+        the reader with no common order: when this thread falls behind, the plant's backlog (5
+        frames a tick) is longer than the PC104's (1-2), so reading round-robin brings current
+        PC104 frames while the plant's of 30 ms ago are still queued (seen: a trace 12 ms out of
+        order with a 20 ms hold). So a frame is written once every live sender has sent a newer
+        one: the oldest of the senders' newest stamps is the watermark. A sender whose newest is
+        REALTIME_STALE_S behind the newest frame of all (gone, or silent) is not waited for."""
         if final:
-            cut = len(held)
+            mark = float("inf")
         else:
-            cut = bisect.bisect_right(held, held[-1].timestamp - REALTIME_HOLD_S, key=_stamp_of)
-        if cut:
-            self._write_many(held[:cut])
-            del held[:cut]
+            newest = self._rt_newest.values()
+            live = max(newest) - REALTIME_STALE_S
+            mark = min(t for t in newest if t >= live)
+        runs = []
+        for q in self._rt_queues.values():
+            n = 0
+            for msg in q:
+                if msg.timestamp > mark:
+                    break
+                n += 1
+            if n:
+                runs.append([q.popleft() for _ in range(n)])
+        if len(runs) == 1:
+            self._write_many(runs[0])
+        elif runs:
+            self._write_many(list(heapq.merge(*runs, key=_stamp_of)))
 
     def _write_each(self, msgs: "list[can.Message] | tuple[can.Message, ...]") -> None:
         for msg in msgs:
@@ -258,6 +281,6 @@ class TraceRecorder:
         while (msg := self.bus.recv(timeout=0.05)) is not None:
             self.on_frame(msg)
         self._flush()
-        if self._rt_held:
+        if self._rt_newest:
             self._write_realtime(final=True)
         self.writer.stop()

@@ -22,6 +22,7 @@ from typing import Any
 
 from bus.codec import Codec
 from bus.spec import EMBEDDED_INTERFACE, BusSpec, open_bus
+from tools.idle_poll import IdlePoller
 from tools.recorder import TraceRecorder
 from tools.run_scenarios import RunScenario
 
@@ -48,6 +49,7 @@ class RunOptions:
     progress: bool = True
     startup_timeout_s: float = 60.0
     servo_calibration: str | None = None   # --servo-calibration for both firmware nodes
+    idle_poll: bool = False                # tools.idle_poll for the run (real time on a VM)
 
 
 @dataclass
@@ -141,7 +143,10 @@ class Job:
             raise KeyboardInterrupt(signal.Signals(signum).name)
         # SIGTERM too, and SIGINT even where a shell started us with it ignored (a background job)
         previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+        poller = IdlePoller() if self.opt.idle_poll else None
         try:
+            if poller is not None:
+                poller.start()
             self._spawn("pc104", self._firmware_cmd("pc104"))
             self._spawn("atmega", self._firmware_cmd("atmega"))
             self._wait_nodes_up(rec)
@@ -154,6 +159,8 @@ class Job:
             for sig, handler in previous.items():
                 signal.signal(sig, signal.SIG_IGN)   # no second interrupt while stopping
             self._stop_all()
+            if poller is not None:
+                poller.stop()
             rec.stop()
             bus.shutdown()
             for sig, handler in previous.items():
