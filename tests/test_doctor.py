@@ -91,13 +91,16 @@ def test_realtime_verdict_says_when_to_expect_misses():
     assert "within" in verdict(calm) and "virtual" not in verdict(calm)
     stalled = dict(calm, hypervisor=True, lateness_p99_us=PLANT_SLACK_US + 1, late_beyond_slack=True)
     assert "expect deadline misses" in verdict(stalled) and "virtual machine" in verdict(stalled)
-    assert "expect deadline misses" in verdict(dict(calm, missed=3))
+    few = verdict(dict(calm, missed=3))                  # p99 within the slack, but whole periods lost
+    assert "within" in few and "3 periods passed whole" in few and "expect a few deadline misses" in few
 
 
 def test_doctor_realtime_flag():
     r = hurohil("doctor", "--realtime", "0.2", "--json")
     report = json.loads(r.stdout)
     assert report["realtime"]["periods"] + report["realtime"]["missed"] >= 200
+    polled = report["realtime"]["idle_poll"]                 # the same loop with the CPUs polled
+    assert polled["periods"] + polled["missed"] >= 200 and polled["lateness_p50_us"] >= 0
     bad = hurohil("doctor", "--realtime", "0")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--realtime" in bad.stderr
 

@@ -21,8 +21,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--socketcan-channel", default="vcan0", metavar="NAME",
                    help="SocketCAN channel to try (default: vcan0)")
     p.add_argument("--realtime", type=float, nargs="?", const=2.0, default=None, metavar="S",
-                   help="also run a 1 ms loop for S seconds (default 2) and report how late it wakes, "
-                        "SCHED_FIFO permission, RT throttling and steal time: what --mode realtime can expect")
+                   help="also run a 1 ms loop for S seconds (default 2), then S more with idle polling "
+                        "(hurohil run's real-time default), and report how late it wakes, SCHED_FIFO "
+                        "permission, RT throttling and steal time: what --mode realtime can expect")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
@@ -45,10 +46,16 @@ def run(args: argparse.Namespace) -> int:
     if args.realtime is not None:            # first: a quiet process, and a bad value fails at once
         from tools.cli import UserError
         from tools.rt_probe import probe
+        from tools.idle_poll import IdlePoller
         try:
             realtime = probe(args.realtime)
         except ValueError as exc:
             raise UserError(f"--realtime: {exc}") from None
+        with IdlePoller():
+            polled = probe(args.realtime)
+        realtime["idle_poll"] = {k: polled[k] for k in (
+            "steal_pct", "lateness_p50_us", "lateness_p99_us", "lateness_max_us", "periods", "missed",
+            "late_beyond_slack")}
     report = collect(args.socketcan_channel)
     if realtime is not None:
         report["realtime"] = realtime
@@ -106,5 +113,13 @@ def _print_realtime(console, r: dict[str, object]) -> None:  # type: ignore[no-u
                          f"{r['lateness_p50_us']:.0f} / {r['lateness_p99_us']:.0f} / {r['lateness_max_us']:.0f} us"),
                         ("periods run / missed", f"{r['periods']} / {r['missed']}")):
         t.add_row(fact, str(value))
+    polled = r.get("idle_poll")
+    if isinstance(polled, dict):
+        ps = f"{polled['steal_pct']:.1f} %" if polled["steal_pct"] is not None else "unknown"
+        t.add_row("idle polling (real-time default): lateness p50 / p99 / max, missed, steal",
+                  f"{polled['lateness_p50_us']:.0f} / {polled['lateness_p99_us']:.0f} / "
+                  f"{polled['lateness_max_us']:.0f} us, {polled['missed']}, {ps}")
     console.print(t)
     console.print(verdict(r), markup=False)
+    if isinstance(polled, dict):
+        console.print("with idle polling, " + verdict({**r, **polled}), markup=False)

@@ -109,8 +109,12 @@ def verdict(r: dict[str, Any]) -> str:
     """One line on what a real-time run can expect, from a probe() result."""
     where = "on a virtual machine, " if r.get("hypervisor") else ""
     p99 = r["lateness_p99_us"]
-    if r["late_beyond_slack"] or r["missed"]:
+    if r["late_beyond_slack"]:
         return (f"{where}a 1 ms loop woke p99 {p99:.0f} us late (max {r['lateness_max_us']:.0f} us): beyond the "
                 f"~{PLANT_SLACK_US:.0f} us a real-time plant period leaves, so expect deadline misses")
+    if r["missed"]:
+        return (f"{where}a 1 ms loop woke p99 {p99:.0f} us late, within the ~{PLANT_SLACK_US:.0f} us a real-time "
+                f"plant period leaves, but {r['missed']} periods passed whole (stalls up to "
+                f"{r['lateness_max_us']:.0f} us): expect a few deadline misses")
     return (f"{where}a 1 ms loop woke p99 {p99:.0f} us late (max {r['lateness_max_us']:.0f} us): within the "
             f"~{PLANT_SLACK_US:.0f} us a real-time plant period leaves; misses then come from stalls longer than that")
