@@ -29,6 +29,10 @@ answers for their period (the PC104's window 0.9 -> ~1.4 ms).
 After the recorder's batched reading (2026-12-14 evening; frames carry their send time): in a quiet
 spell (steal 0-0.1 %) three runs gave DcMotorCmd 0.36 / 0.28 / 0.43 %, ServoPulse 0, recorder CPU
 66-72 us/tick (was 128-144); minutes later, steal 1.5-12.7 %: 2.95-21.6 %, the old tree alike.
+With idle polling (tools/idle_poll.py, the real-time default since), alternated off / on in one
+benchmark run as the host went from quiet to busy: DcMotorCmd 0.85 / 0.88, 15.6 / 6.7, 8.1 / 2.5 %
+(plant CPU 703 / 600 us per tick); later, quiet (steal 0-0.2 %): 0.69 / 0.22, 0.26 / 0.13,
+0.33 / 0.38 %, plant overruns 214-488 / 29-108, lateness p99 330-738 / 22-74 us.
 The steal printed is the share of CPU time the hypervisor gave to other guests during the run
 (/proc/stat, metrics.json host_steal_pct); `hurohil doctor --realtime` measures how late a bare
 1 ms loop wakes on the machine as it is.
