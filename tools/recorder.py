@@ -113,9 +113,9 @@ class TraceRecorder:
         left the senders' queues filling at the full frame rate meanwhile, and in loaded runs
         they overflowed (frames dropped); handled as read, a queue only grows by the difference
         of the two rates. From tick 1 on (see below). Real time the same: the stamps are the
-        bus's (the send time on the embedded bus), so reading late does not move them, and the
-        thread woke for every frame before (~6 a tick, ~110 us of CPU a tick on the cores the
-        real-time nodes need)."""
+        bus's (the send time on the embedded bus), so reading late does not move them; read frame
+        by frame (until 2026-12-14, with receive stamps) the thread woke ~6 times a tick and took
+        128-144 us of CPU a tick from the cores the real-time nodes need, batched 66-72 us."""
         recv = self.bus.recv
         cpu0 = time.thread_time()
         try:
