@@ -521,8 +521,10 @@ def test_real_time_paces_on_the_wall_clock_and_trips_and_recovers_the_watchdog(c
     # the player goes silent for 150 ms of wall time; it answers only the newest feedback, as a
     # firmware on its own timer does (the machine is shared, so no exact tick is asserted here;
     # the exact trip times are the lockstep tests' job)
-    run = play(channel, tmp_path, "--mode", "realtime", "--duration", "1.0", newest_only=True,
+    run = play(channel, tmp_path, "--mode", "realtime", "--duration", "1.0", "--idle-poll", newest_only=True,
                pause_wall_s=(0.3, 0.45))
+    left = subprocess.run(["pgrep", "-f", "tools.idle_poll"], capture_output=True, text=True).stdout.split()
+    assert left == []                                       # the plant's idle pollers ended with it
     s = run.summary
     assert s["mode"] == "realtime" and s["ticks"] == 1000
     assert s["wall_time_s"] >= 0.99                        # paced by the wall clock, not faster

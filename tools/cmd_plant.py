@@ -86,6 +86,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--rt-priority", type=int, default=10,
                    help="SCHED_FIFO priority when permitted (realtime; lockstep while the awaited nodes "
                         "are present); 0: never SCHED_FIFO")
+    p.add_argument("--idle-poll", action="store_true",
+                   help="real time: keep every CPU busy at SCHED_IDLE while the plant runs, so a virtual "
+                        "CPU never halts (tools/idle_poll.py; `hurohil run --mode realtime` does it itself)")
     p.add_argument("--stop-when-fallen", type=float, default=None, metavar="S",
                    help="stop this many sim seconds after the robot falls")
     p.add_argument("--hardware", default="plant.hardware:PlantHardware", help=argparse.SUPPRESS)
@@ -138,7 +141,13 @@ def run(args: argparse.Namespace) -> int:
         meta = {"scenario": args.scenario, "params": params, "seed": args.seed, "mass_scale": args.mass_scale,
                 "friction": args.friction, "fsr_gain": args.fsr_gain, "mode": args.mode, "bus": spec.describe()}
         log.info("plant on %s, %s, scenario %s", spec.describe(), args.mode, args.scenario)
-        summary = PlantNode(bus, hardware, options, meta=meta).run()
+        from tools.idle_poll import IdlePoller
+        poller = IdlePoller().start() if args.idle_poll and args.mode == "realtime" else None
+        try:
+            summary = PlantNode(bus, hardware, options, meta=meta).run()
+        finally:
+            if poller is not None:
+                poller.stop()
     finally:
         bus.shutdown()
         if hardware is not None:
