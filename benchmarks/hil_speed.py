@@ -16,6 +16,11 @@ every process's CPU time (start-up included) over the ticks. In-process: run_inp
 scenario's plant and the controller the PC104 node would build from the same flags, ground truth
 logged every tick as the lockstep plant node does; wall and CPU time of its loop. Also printed:
 the load average before and after, since wall-clock figures here depend on it (CPU figures less).
+Third, the plant node alone against a responder that answers every tick at once
+(benchmarks/plant_speed.py, flat ground, the per-tick log on): the ceiling of the whole stack.
+Figures, 2026-12-14 evening, a quiet hour (load 0.2): whole stack 2.16x (runs 2.09-2.52),
+in-process 3.25x, plant alone 2.85x (tick p50 273 us); plant CPU per tick 439 / 349 us in the
+stack / alone: sharing two cores with the firmware and the recorder costs the plant ~90 us a tick.
 """
 from __future__ import annotations
 
@@ -97,6 +102,17 @@ def inprocess_run(scenario: str, duration_s: float) -> dict:
             "cpu_per_tick_us": res.cpu_s / res.ticks * 1e6, "fell": fell}
 
 
+def plant_alone_run(duration_s: float) -> dict:
+    """The plant node alone on flat ground, with the per-tick log as in a run, against a responder
+    that answers every tick at once (benchmarks/plant_speed.py): the most the whole stack could
+    reach if the firmware and the recorder cost nothing."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import plant_speed
+    s = plant_speed.lockstep_run(duration_s, with_log=True)
+    return {"rtf": float(s["real_time_factor"]), "loop_wall_s": float(s["wall_time_s"]),
+            "cpu_per_tick_us": float(s["cpu_per_tick_us"]), "tick_p50_us": float(s["lockstep"]["tick_p50_us"])}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="stand", choices=sorted(SCENARIOS),
@@ -109,12 +125,13 @@ def main(argv: list[str] | None = None) -> int:
         print("hil_speed: --duration must be > 0 and --repeats >= 1", file=sys.stderr)
         return 2
     load0 = os.getloadavg()
-    stack, inproc = [], []
+    stack, inproc, alone = [], [], []
     try:
         for _ in range(args.repeats):
             stack.append(stack_run(args.scenario, args.duration))
             inproc.append(inprocess_run(args.scenario, args.duration))
-    except RuntimeError as exc:
+            alone.append(plant_alone_run(args.duration))
+    except (RuntimeError, subprocess.CalledProcessError) as exc:
         print(f"hil_speed: {exc}", file=sys.stderr)
         return 1
     load1 = os.getloadavg()
@@ -127,7 +144,9 @@ def main(argv: list[str] | None = None) -> int:
                                              "plant_step_p50_us", "plant_tick_p50_us", "wait_p50_us",
                                              "pc104_compute_p50_us")},
         "inprocess": {k: med(inproc, k) for k in ("rtf", "loop_wall_s", "cpu_per_tick_us")},
+        "plant_alone": {k: med(alone, k) for k in ("rtf", "loop_wall_s", "cpu_per_tick_us", "tick_p50_us")},
         "stack_rtf_runs": [r["rtf"] for r in stack], "inprocess_rtf_runs": [r["rtf"] for r in inproc],
+        "plant_alone_rtf_runs": [r["rtf"] for r in alone],
         "ratio_inprocess_over_stack": i_rtf / s_rtf if s_rtf > 0 else float("inf"),
         "timeouts": sum(r["timeouts"] for r in stack), "fell": any(r["fell"] for r in stack + inproc),
     }
@@ -136,16 +155,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res))
         return 0
-    st, ip = res["stack"], res["inprocess"]
+    st, ip, pa = res["stack"], res["inprocess"], res["plant_alone"]
     print(f"hil_speed: {args.scenario}, {args.duration:g} s sim x {args.repeats} runs each, "
           f"load average {load0[0]:.2f} -> {load1[0]:.2f} on {res['cpus']} CPUs")
-    print(f"  {'':34}{'whole stack':>14}{'in-process':>14}")
-    print(f"  {'lockstep real-time factor (median)':34}{s_rtf:>13.2f}x{i_rtf:>13.2f}x")
+    print(f"  {'':34}{'whole stack':>14}{'in-process':>16}{'plant alone':>16}")
+    print(f"  {'lockstep real-time factor (median)':34}{s_rtf:>13.2f}x{i_rtf:>15.2f}x{pa['rtf']:>15.2f}x")
     print(f"  {'  each run':34}{' '.join(f'{v:.2f}' for v in res['stack_rtf_runs']):>14}  "
-          f"{' '.join(f'{v:.2f}' for v in res['inprocess_rtf_runs']):>14}")
-    print(f"  {'loop wall time (s)':34}{st['loop_wall_s']:>14.2f}{ip['loop_wall_s']:>14.2f}")
-    print(f"  {'CPU per tick, loop (us)':34}{st['plant_cpu_per_tick_us']:>14.0f}{ip['cpu_per_tick_us']:>14.0f}"
-          "   (stack: the plant process alone)")
+          f"{' '.join(f'{v:.2f}' for v in res['inprocess_rtf_runs']):>14}  "
+          f"{' '.join(f'{v:.2f}' for v in res['plant_alone_rtf_runs']):>14}")
+    print(f"  {'loop wall time (s)':34}{st['loop_wall_s']:>14.2f}{ip['loop_wall_s']:>16.2f}{pa['loop_wall_s']:>16.2f}")
+    print(f"  {'CPU per tick, loop (us)':34}{st['plant_cpu_per_tick_us']:>14.0f}{ip['cpu_per_tick_us']:>16.0f}"
+          f"{pa['cpu_per_tick_us']:>16.0f}   (stack, plant alone: the plant process)")
     print(f"  {'CPU per tick, all processes (us)':34}{st['job_cpu_per_tick_us']:>14.0f}{'':>14}"
           "   (start-up included)")
     print(f"  stack: plant step p50 {st['plant_step_p50_us']:.0f} us, plant tick p50 {st['plant_tick_p50_us']:.0f} us, "
@@ -154,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  ratio in-process / whole stack: {res['ratio_inprocess_over_stack']:.2f} (target <= {TARGET_RATIO:g}: "
           f"{'met' if res['meets_ratio_target'] else 'NOT met'}); whole stack target >= {TARGET_STACK_RTF:g}x: "
           f"{'met' if res['meets_stack_target'] else 'NOT met'}")
+    print(f"  plant alone: the plant node against a responder that answers at once (flat ground, per-tick "
+          f"log), tick p50 {pa['tick_p50_us']:.0f} us: the ceiling of the whole stack")
     if res["fell"]:
         print("  warning: the robot fell in a run; figures are not for standing")
     return 0
