@@ -69,15 +69,18 @@ def test_pollers_exit_when_their_parent_dies_without_stopping_them():
 def test_the_governor_backs_off_only_when_the_host_steals_a_polling_window():
     from tools.idle_poll import StealGovernor
     g = StealGovernor(threshold=0.05)
-    assert g.keep_polling((1000, 10), (1050, 11))           # 1 of 50 ticks stolen: 2 %
-    assert not g.keep_polling((1000, 10), (1050, 13))       # 3 of 50: 6 %, contended
-    assert g.keep_polling(None, (1050, 13)) and g.keep_polling((1000, 10), (1000, 10))   # unknown, no time
+    before = [100, 0, 20, 880, 0, 0, 0, 10]                  # user nice system idle iowait irq softirq steal
+    assert g.keep_polling(before, [149, 0, 20, 880, 0, 0, 0, 11])     # 1 of 50 jiffies stolen: 2 %
+    assert not g.keep_polling(before, [147, 0, 20, 880, 0, 0, 0, 13])  # 3 of 50: 6 %, contended
+    assert g.keep_polling(None, before) and g.keep_polling(before, before)   # unknown, no time passed
     assert g.backoffs == 1
 
 
-def test_cpu_ticks_reads_this_machines_counters():
-    from tools.idle_poll import cpu_ticks
-    total = cpu_ticks(None)
-    assert total is not None and total[0] > 0 and 0 <= total[1] <= total[0]
-    first = cpu_ticks(sorted(os.sched_getaffinity(0))[0])
-    assert first is not None and first[0] <= total[0]
+def test_cpu_times_reads_all_and_each_cpu():
+    from tools.idle_poll import cpu_times, steal_pct
+    total = cpu_times()
+    assert total is not None and len(total) >= 8 and sum(total) > 0
+    first = cpu_times(sorted(os.sched_getaffinity(0))[0])
+    assert first is not None and sum(first) <= sum(total)
+    assert cpu_times(10_000) is None
+    assert steal_pct(total, total) == 0.0

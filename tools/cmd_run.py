@@ -94,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
                      idle_poll=args.mode == "realtime" if args.idle_poll is None else args.idle_poll)
     job = Job(opt)
     print(f"hurohil run {sc.name}: {opt.mode} on {job.spec.describe()} -> {out}", file=sys.stderr)
-    from tools.rt_probe import cpu_times, steal_pct
+    from tools.idle_poll import cpu_times, steal_pct
     times0 = cpu_times()
     try:
         result = job.run()

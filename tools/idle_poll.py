@@ -44,19 +44,27 @@ def _die_with_parent() -> None:
         pass
 
 
-def cpu_ticks(cpu: int | None) -> tuple[int, int] | None:
-    """(all, steal) clock ticks of one CPU (None: all CPUs) from /proc/stat; None where unreadable."""
+def cpu_times(cpu: int | None = None) -> list[int] | None:
+    """One line of /proc/stat: all CPUs' ('cpu', the default) or CPU `cpu`'s counters (jiffies:
+    user nice system idle iowait irq softirq steal ...), or None where there is none."""
     name = "cpu" if cpu is None else f"cpu{cpu}"
     try:
         with open("/proc/stat") as f:
             for line in f:
                 parts = line.split()
                 if parts and parts[0] == name:
-                    vals = [int(v) for v in parts[1:9]]
-                    return sum(vals), (vals[7] if len(vals) > 7 else 0)
+                    return [int(v) for v in parts[1:]]
     except (OSError, ValueError):
         pass
     return None
+
+
+def steal_pct(before: list[int] | None, after: list[int] | None) -> float | None:
+    """Share of the CPU time between two cpu_times() that the hypervisor gave to others (%)."""
+    if not before or not after or len(before) < 8 or len(after) < 8:
+        return None
+    total = sum(after) - sum(before)
+    return 100.0 * (after[7] - before[7]) / total if total > 0 else 0.0
 
 
 class StealGovernor:
@@ -73,11 +81,10 @@ class StealGovernor:
         self.threshold = threshold
         self.backoffs = 0
 
-    def keep_polling(self, before: tuple[int, int] | None, after: tuple[int, int] | None) -> bool:
-        if before is None or after is None:
-            return True
-        total, steal = after[0] - before[0], after[1] - before[1]
-        if total > 0 and steal >= self.threshold * total:
+    def keep_polling(self, before: list[int] | None, after: list[int] | None) -> bool:
+        """From two cpu_times() of the polled CPU around a window of polling."""
+        steal = steal_pct(before, after)
+        if steal is not None and steal >= 100.0 * self.threshold:
             self.backoffs += 1
             return False
         return True
@@ -98,12 +105,12 @@ def poll(cpu: int | None, parent: int, window_s: float = WINDOW_S, backoff_s: fl
     getppid, monotonic = os.getppid, time.monotonic
     governor = StealGovernor()
     while getppid() == parent:
-        before = cpu_ticks(cpu)
+        before = cpu_times(cpu)
         end = monotonic() + window_s
         while monotonic() < end and getppid() == parent:
             for _ in range(_SPINS):
                 pass
-        if not governor.keep_polling(before, cpu_ticks(cpu)):
+        if not governor.keep_polling(before, cpu_times(cpu)):
             end = monotonic() + backoff_s
             while monotonic() < end and getppid() == parent:
                 time.sleep(0.1)

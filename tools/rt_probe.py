@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.clock import PeriodicScheduler, disable_realtime, enable_realtime
+from tools.idle_poll import cpu_times, steal_pct
 
 PLANT_SLACK_US: float = 300.0
 """What a real-time plant period leaves for a late wake-up: 1 ms less the ~0.7 ms of CPU the
@@ -25,24 +26,6 @@ def _read_int(path: str) -> int | None:
         return int(Path(path).read_text().split()[0])
     except (OSError, ValueError, IndexError):
         return None
-
-
-def cpu_times() -> list[int] | None:
-    """The aggregate 'cpu' line of /proc/stat (jiffies: user nice system idle iowait irq softirq
-    steal ...), or None where there is none."""
-    try:
-        first = Path("/proc/stat").read_text().splitlines()[0].split()
-    except (OSError, IndexError):
-        return None
-    return [int(v) for v in first[1:]] if first and first[0] == "cpu" else None
-
-
-def steal_pct(before: list[int] | None, after: list[int] | None) -> float | None:
-    """Share of the CPU time between two cpu_times() that the hypervisor gave to others (%)."""
-    if not before or not after or len(before) < 8 or len(after) < 8:
-        return None
-    total = sum(after) - sum(before)
-    return 100.0 * (after[7] - before[7]) / total if total > 0 else 0.0
 
 
 def _scheduling() -> tuple[int, int] | None:
