@@ -107,3 +107,15 @@ def test_a_realtime_run_reports_misses_per_message_polls_idle_cpus_and_stamps_se
         assert own == sorted(own)
     inversions = sum(b < a for a, b in zip(stamps, stamps[1:]))
     assert inversions <= len(stamps) // 1000          # ... and the senders merged in time order
+
+
+def test_the_realtime_summary_explains_misses_only_when_there_are_many():
+    from tools.cmd_run import realtime_note
+    base = {"mode": "realtime", "deadline_periods": {"DcMotorCmd": 10000},
+            "deadline_misses_after_plant_overrun": {"DcMotorCmd": 30}, "host_steal_pct": 6.2}
+    assert realtime_note({**base, "deadline_misses": {"DcMotorCmd": 99}}) is None          # < 1 %
+    note = realtime_note({**base, "deadline_misses": {"DcMotorCmd": 250}})
+    assert note is not None and "2.5 %" in note and "30 of 250" in note and "6.2 %" in note
+    quiet = realtime_note({**base, "host_steal_pct": 0.2, "deadline_misses": {"DcMotorCmd": 250}})
+    assert quiet is not None and "hypervisor" not in quiet
+    assert realtime_note({**base, "mode": "lockstep", "deadline_misses": {"DcMotorCmd": 250}}) is None

@@ -159,3 +159,24 @@ def print_summary(m: dict[str, Any]) -> None:
         if key == "host_steal_pct" and m.get("mode") == "realtime" and "idle_poll" in m:
             t.add_row("idle_poll", fmt(m["idle_poll"]))
     Console(stderr=False).print(t)
+    note = realtime_note(m)
+    if note:
+        Console(stderr=False).print(note, markup=False)
+
+
+def realtime_note(m: dict[str, Any]) -> str | None:
+    """One line on a real-time run whose DcMotorCmd missed 1 % or more of its periods: what the
+    plant's own overruns and the hypervisor's steal say about why (None when there is nothing to say)."""
+    if m.get("mode") != "realtime":
+        return None
+    periods = (m.get("deadline_periods") or {}).get("DcMotorCmd") or 0
+    missed = (m.get("deadline_misses") or {}).get("DcMotorCmd") or 0
+    if not periods or missed < 0.01 * periods:
+        return None
+    after = (m.get("deadline_misses_after_plant_overrun") or {}).get("DcMotorCmd") or 0
+    steal = m.get("host_steal_pct")
+    why = (f"; the hypervisor took {steal:.1f} % of the CPU meanwhile, and misses follow it"
+           if steal is not None and steal >= 1.0 else "")
+    return (f"note: DcMotorCmd missed {100 * missed / periods:.1f} % of its 1 ms periods ({after} of {missed} right "
+            f"after a plant overrun){why}. `hurohil doctor --realtime` measures how late a bare 1 ms loop "
+            "wakes here.")
