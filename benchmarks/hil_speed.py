@@ -35,7 +35,8 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
 import tools.cli  # noqa: E402,F401  first: one BLAS thread per process, as every hurohil process runs
@@ -106,7 +107,8 @@ def plant_alone_run(duration_s: float) -> dict:
     """The plant node alone on flat ground, with the per-tick log as in a run, against a responder
     that answers every tick at once (benchmarks/plant_speed.py): the most the whole stack could
     reach if the firmware and the recorder cost nothing."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))
     import plant_speed
     s = plant_speed.lockstep_run(duration_s, with_log=True)
     return {"rtf": float(s["real_time_factor"]), "loop_wall_s": float(s["wall_time_s"]),

@@ -74,7 +74,7 @@ def one_run(duration_s: float, idle_poll: bool) -> dict | None:
             "servo_pct": 100 * miss["ServoPulse"] / max(per["ServoPulse"], 1),
             "task_misses": miss["pc104_task"] + miss["atmega_task"],
             "steal_pct": m.get("host_steal_pct") or 0.0,
-            "cpu_us": m.get("cpu_per_tick_us", {}), "plant_cpu": m.get("cpu_per_tick_us", {}).get("plant", 0.0),
+            "cpu_us": m.get("cpu_per_tick_us", {}),
             "step_p50_us": ps.get("step_p50_us", 0.0), "overruns": rt.get("step_overruns", 0),
             "lateness_p99_us": rt.get("lateness_p99_us", 0.0), "scheduling": rt.get("scheduling", "")}
 
@@ -111,9 +111,10 @@ def main() -> int:
     for setting in settings:
         rs = [r for r in runs if r["idle_poll"] == setting]
         med = lambda k: statistics.median(r[k] for r in rs)  # noqa: E731
+        plant_cpu = statistics.median(r["cpu_us"].get("plant", 0.0) for r in rs)
         below = sum(r["dc_pct"] < 1 and r["servo_pct"] < 1 for r in rs)
         print(f"idle poll {'on' if setting else 'off':>3}, median: DcMotorCmd {med('dc_pct'):.2f} %, ServoPulse "
-              f"{med('servo_pct'):.2f} %, steal {med('steal_pct'):.1f} %, plant CPU {med('plant_cpu'):.0f} us/tick; "
+              f"{med('servo_pct'):.2f} %, steal {med('steal_pct'):.1f} %, plant CPU {plant_cpu:.0f} us/tick; "
               f"{below} of {len(rs)} runs below 1 % on both; firmware task misses {sum(r['task_misses'] for r in rs)}")
     print(f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f}; plant {runs[0]['scheduling']}")
     return 0

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import logging
@@ -142,12 +143,8 @@ def run(args: argparse.Namespace) -> int:
                 "friction": args.friction, "fsr_gain": args.fsr_gain, "mode": args.mode, "bus": spec.describe()}
         log.info("plant on %s, %s, scenario %s", spec.describe(), args.mode, args.scenario)
         from tools.idle_poll import IdlePoller
-        poller = IdlePoller().start() if args.idle_poll and args.mode == "realtime" else None
-        try:
+        with IdlePoller() if args.idle_poll and args.mode == "realtime" else contextlib.nullcontext():
             summary = PlantNode(bus, hardware, options, meta=meta).run()
-        finally:
-            if poller is not None:
-                poller.stop()
     finally:
         bus.shutdown()
         if hardware is not None:
