@@ -122,3 +122,18 @@ def test_open_bus_failure_is_bus_spec_error():
 def test_describe():
     assert parse(["-i", "virtual", "-c", "x", "-b", "1000000", "--data-bitrate", "5000000", "--fd"]
                  ).describe() == "virtual:x 1M/5M FD"
+
+
+@pytest.mark.parametrize("how", ["flag", "env"])
+def test_run_refuses_the_process_local_virtual_interface_at_once(how, monkeypatch, capsys, clean_config):
+    """`hurohil run -i virtual` used to wait 60 s for nodes it could never hear: now one line, no run folder."""
+    from tools.cli import main
+    argv = ["run", "stand", "--out", str(clean_config / "out")]
+    if how == "flag":
+        argv += ["-i", "virtual"]
+    else:
+        monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'virtual' interface" in err[0] and "one process only" in err[0]
+    assert not (clean_config / "out").exists()

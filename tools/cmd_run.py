@@ -19,6 +19,8 @@ from tools.cli import UserError
 from tools.cmd_firmware import FEEDFORWARDS, bus_argv
 from tools.run_scenarios import SCENARIOS, get_scenario
 
+PROCESS_LOCAL_INTERFACES = ("virtual",)   # python-can buses that reach no other process
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     lines = "\n".join(f"  {s.name:<13} {s.description}" for s in SCENARIOS.values())
@@ -68,6 +70,11 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(str(exc.args[0])) from None
     if args.duration is not None and args.duration <= 0:
         raise UserError(f"--duration must be > 0 s, got {args.duration}")
+    bus_spec = spec_from_args(args)
+    if bus_spec.resolved().get("interface") in PROCESS_LOCAL_INTERFACES:
+        raise UserError("python-can's 'virtual' interface (from -i, CAN_INTERFACE or python-can's config) links "
+                        "buses inside one process only, and hurohil run starts the plant and each firmware node "
+                        "as a process of its own: use the embedded bus (the default) or e.g. -i socketcan -c vcan0")
     out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{sc.name}"
     if out.exists() and any(out.iterdir()):
         raise UserError(f"{out} exists and is not empty; choose another --out")
@@ -88,7 +95,7 @@ def main(args: argparse.Namespace) -> int:
     opt = RunOptions(scenario=sc, out=out, mode=args.mode, compensation=args.compensation,
                      arm_swing=args.arm_swing, feedforward=args.feedforward, controller=args.controller,
                      duration_s=args.duration,
-                     seed=args.seed, bus=spec_from_args(args), bus_argv=bus_argv(args),
+                     seed=args.seed, bus=bus_spec, bus_argv=bus_argv(args),
                      plant_argv=plant_argv, trace_format=args.trace_format, progress=args.progress,
                      servo_calibration=calibration,
                      idle_poll=args.mode == "realtime" if args.idle_poll is None else args.idle_poll)
