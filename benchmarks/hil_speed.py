@@ -21,6 +21,12 @@ Third, the plant node alone against a responder that answers every tick at once
 Figures, 2026-12-14 evening, a quiet hour (load 0.2): whole stack 2.16x (runs 2.09-2.52),
 in-process 3.25x, plant alone 2.85x (tick p50 273 us); plant CPU per tick 439 / 349 us in the
 stack / alone: sharing two cores with the firmware and the recorder costs the plant ~90 us a tick.
+Also printed: each stack process's loop CPU per simulated ms (metrics.json cpu_per_tick_us) and their
+sum as a share of what the CPUs give in one tick's wall time. 2026-12-14 late evening, two runs ten
+minutes apart: plant 479, PC104 278, Atmega 64, recorder 66 = 886 us (1.98x) and 585 / 342 / 81 / 84
+= 1091 us (1.59x), 87 % of the 2 CPUs both times: the stack is bound by the machine, and 3x would
+leave 667 us for all four. The same code's CPU per tick moved 1.5x between the two (in-process 324 ->
+503 us): on this host CPU time depends on the neighbours too, so only ratios within a run count.
 """
 from __future__ import annotations
 
@@ -45,6 +51,7 @@ from tools.run_scenarios import SCENARIOS, get_scenario  # noqa: E402
 
 TARGET_STACK_RTF = 3.0
 TARGET_RATIO = 2.0
+PROCESSES = ("plant", "pc104", "atmega", "recorder")   # metrics.json cpu_per_tick_us keys
 
 
 def _children_cpu_s() -> float:
@@ -75,7 +82,8 @@ def stack_run(scenario: str, duration_s: float) -> dict:
             "wait_p50_us": float(plant["lockstep"]["wait_p50_us"]),
             "plant_tick_p50_us": float(plant["lockstep"]["tick_p50_us"]),
             "pc104_compute_p50_us": float(pc104.get("compute_p50_us", 0.0)),
-            "timeouts": sum(plant["lockstep"]["timeouts"].values()), "fell": bool(metrics.get("fell"))}
+            "timeouts": sum(plant["lockstep"]["timeouts"].values()), "fell": bool(metrics.get("fell")),
+            **{f"cpu_{k}_us": float(v) for k, v in (metrics.get("cpu_per_tick_us") or {}).items()}}
 
 
 def _controller(scenario: str):  # type: ignore[no-untyped-def]
@@ -145,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         "stack": {k: med(stack, k) for k in ("rtf", "loop_wall_s", "plant_cpu_per_tick_us", "job_cpu_per_tick_us",
                                              "plant_step_p50_us", "plant_tick_p50_us", "wait_p50_us",
                                              "pc104_compute_p50_us")},
+        "stack_cpu_per_tick_us": {p: med(stack, f"cpu_{p}_us") for p in PROCESSES if all(f"cpu_{p}_us" in r for r in stack)},
         "inprocess": {k: med(inproc, k) for k in ("rtf", "loop_wall_s", "cpu_per_tick_us")},
         "plant_alone": {k: med(alone, k) for k in ("rtf", "loop_wall_s", "cpu_per_tick_us", "tick_p50_us")},
         "stack_rtf_runs": [r["rtf"] for r in stack], "inprocess_rtf_runs": [r["rtf"] for r in inproc],
@@ -152,6 +161,11 @@ def main(argv: list[str] | None = None) -> int:
         "ratio_inprocess_over_stack": i_rtf / s_rtf if s_rtf > 0 else float("inf"),
         "timeouts": sum(r["timeouts"] for r in stack), "fell": any(r["fell"] for r in stack + inproc),
     }
+    # the CPU the stack's processes use per simulated ms against what the machine's CPUs give in
+    # the wall time of one tick: near 1, the stack is bound by the machine, not by one process
+    budget = res["stack_cpu_per_tick_us"]
+    wall_tick_us = res["stack"]["loop_wall_s"] * 1e6 / (args.duration * 1e3)
+    res["stack_cpu_share_of_machine"] = sum(budget.values()) / (res["cpus"] * wall_tick_us) if budget else None
     res["meets_stack_target"] = s_rtf >= TARGET_STACK_RTF
     res["meets_ratio_target"] = res["ratio_inprocess_over_stack"] <= TARGET_RATIO
     if args.json:
@@ -170,6 +184,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{pa['cpu_per_tick_us']:>16.0f}   (stack, plant alone: the plant process)")
     print(f"  {'CPU per tick, all processes (us)':34}{st['job_cpu_per_tick_us']:>14.0f}{'':>14}"
           "   (start-up included)")
+    if budget:
+        need = res["cpus"] * 1e3 / TARGET_STACK_RTF
+        print(f"  stack CPU per simulated ms, each process's loop: "
+              + ", ".join(f"{p} {v:.0f}" for p, v in budget.items())
+              + f" = {sum(budget.values()):.0f} us, {res['stack_cpu_share_of_machine']:.0%} of {res['cpus']} CPUs "
+              f"at this speed ({TARGET_STACK_RTF:g}x leaves {need:.0f} us for all of them)")
     print(f"  stack: plant step p50 {st['plant_step_p50_us']:.0f} us, plant tick p50 {st['plant_tick_p50_us']:.0f} us, "
           f"wait for firmware p50 {st['wait_p50_us']:.0f} us, PC104 compute p50 {st['pc104_compute_p50_us']:.0f} us, "
           f"lockstep timeouts {res['timeouts']}")
