@@ -51,6 +51,7 @@ from bus.codec import Codec
 from plant.rate_monitor import (DC_SAFE_MODES, DC_TRIP_PERIODS, SERVO_SAFE_MODES, SERVO_TRIP_PERIODS,
                                 DcWatchdog, RateMonitor, ServoWatchdog, dc_monitor, saturate16,
                                 servo_monitor)
+from plant.faults import fault_plan
 from plant.ground_truth import FLAT_BASE_POS, FLAT_BASE_RPY, FLAT_BOARD, FLAT_FELL, FLAT_YAW, FLAT_ZMP
 
 log = logging.getLogger(__name__)
@@ -114,6 +115,7 @@ class NodeOptions:
     stop_when_fallen_s: float | None = None       # stop this many sim seconds after a fall
     truth_every: int | None = None                # ticks between logged ground truths (None: 1 in
                                                   # lockstep, 10 in real time; see GroundTruthLog)
+    faults: tuple[str, ...] = ()                  # plant.faults specs, e.g. "drop:EncoderFeedback@2-2.02"
 
     def __post_init__(self) -> None:
         if self.mode not in ("lockstep", "realtime"):
@@ -131,6 +133,7 @@ class NodeOptions:
             self.truth_every = 1 if self.mode == "lockstep" else STATUS_EVERY
         if self.truth_every < 1:
             raise ValueError("truth_every must be >= 1 tick")
+        fault_plan(self.faults, Codec(), CONSUMED, self.mode == "lockstep")   # a bad spec: one line now
 
 
 class _Writer:
@@ -362,6 +365,9 @@ class PlantNode:
         self._fifo_tried = False
         self._presence_changed = False
         self._consumed_ids = {self.codec.message(n).frame_id: n for n in CONSUMED}
+        self.faults = fault_plan(options.faults, self.codec, CONSUMED, self.lockstep)
+        self._k_out = 0                       # the tick of the frames being sent (what a fault window sees)
+        self._lost_stamp = {n: -1 for n in CONSUMED}   # newest command stamp a fault took
         self._duty_names = [f"Duty{j}" for j in LEG_JOINTS]
         self._pulse_names = [f"Pulse{j}" for j in UPPER_JOINTS]
         self._get_duty = operator.itemgetter(*self._duty_names)
@@ -439,6 +445,9 @@ class PlantNode:
             values = decoded[1]
         mon = self._monitor[name]
         stamp = int(values["Tick"])
+        if self.faults is not None and self.faults.loses(frame.arbitration_id, stamp):
+            self._lost_stamp[name] = max(self._lost_stamp[name], stamp)
+            return None                          # as if the wire had lost it: counted missing, not waited for
         if k == 1 and stamp == 0 and mon.last_stamp == 0:
             return None                          # an answer to a startup re-announcement of tick 0
         if not mon.offer(stamp, k):
@@ -466,7 +475,9 @@ class PlantNode:
 
     def _owed(self, k: int) -> list[str]:
         """Present awaited nodes that owe a frame at lockstep iteration k and have not sent it."""
-        return [node for node, p, mon in self._awaited if p.present and mon.is_due(k) and not mon.has_due(k)]
+        lost = self._lost_stamp
+        return [node for node, p, mon in self._awaited
+                if p.present and mon.is_due(k) and not mon.has_due(k) and lost[mon.name] < k - 1]
 
     def _wait_lockstep(self, k: int) -> int:
         """Block until every present awaited node sent its frame for k-1, or the timeout; wall ns waited."""
@@ -505,7 +516,11 @@ class PlantNode:
 
     # --- write -----------------------------------------------------------------------------------
 
-    def _send(self, frame: can.Message) -> None:
+    def _send(self, frame: can.Message | None) -> None:
+        if self.faults is not None:
+            frame = self.faults.outgoing(frame, self._k_out)
+            if frame is None:
+                return
         try:
             self.bus.send(frame)
             self.frames_out += 1
@@ -516,6 +531,7 @@ class PlantNode:
 
     def _publish(self, k: int, announce: bool = False) -> tuple[list, list, list]:
         """SimTick(k) and the three feedback frames; returns (encoders, FSR counts, IMU) as sent."""
+        self._k_out = k
         if announce:
             enc, fsr, imu = self._last_sensors
         else:
@@ -535,6 +551,7 @@ class PlantNode:
     def _publish_status(self, k: int, gt: tuple | None, mode: int | None = None) -> None:
         """PlantStatus, and SimGroundTruth from `gt` (a measure_flat tuple) when given."""
         d, s = self.dc.counters, self.servo.counters
+        self._k_out = k
         self._send(self._w_status.encode(k, [
             self.mode_code if mode is None else mode, self._dc_state(), self._servo_state(), int(self._fell),
             saturate16(d.missing), saturate16(d.late), saturate16(d.duplicated),
@@ -637,6 +654,7 @@ class PlantNode:
             try:
                 if k % STATUS_EVERY == STATUS_PHASE:   # only when due: a trace keeps its 10 ms cycle
                     self._publish_status(k, self._truth(), mode=MODE_STOPPING)
+                self._k_out = -1                       # no fault window holds the stopping frame
                 self._send(self._w_tick.encode(k, [MODE_STOPPING]))
             except Exception as exc:  # noqa: BLE001 - shutting down; the log matters more
                 log.warning("could not send the stopping frames: %s", exc)
@@ -761,6 +779,8 @@ class PlantNode:
             "fell": self._fell, "fell_at_s": self.fell_at,
             "step_p50_us": _Timing.pct(self.timing.step_ns, 50),
         }
+        if self.faults is not None:
+            out["faults"] = self.faults.summary()
         if self.lockstep:
             out["lockstep"] = {
                 "awaited": list(self.presence),
@@ -791,6 +811,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"watchdog {sv['watchdog']} (trips {sv['trips']}, recoveries {sv['recoveries']}, trips after {sv['trip_after_ms']:g} ms)",
         f"  frames: {s['frames_in']} in, {s['frames_out']} out, {s['malformed']} malformed, {s['unknown']} unknown",
     ]
+    if s.get("faults"):
+        lines.append("  faults: " + ", ".join(f"{f['fault']} ({f['frames']} frames)" for f in s["faults"]))
     if "lockstep" in s:
         ls = s["lockstep"]
         lines.append(f"  lockstep ({ls['scheduling']}): tick p50 {ls['tick_p50_us']:.0f} us, wait for firmware p50 "

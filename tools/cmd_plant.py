@@ -92,6 +92,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         "CPU never halts (tools/idle_poll.py; `hurohil run --mode realtime` does it itself)")
     p.add_argument("--stop-when-fallen", type=float, default=None, metavar="S",
                    help="stop this many sim seconds after the robot falls")
+    p.add_argument("--fault", dest="faults", action="append", default=[], metavar="KIND:MESSAGE@T0-T1",
+                   help="inject a fault (repeatable): drop or corrupt a frame the plant sends, or lose one it "
+                        "receives, for sim times in [T0, T1) s, e.g. drop:EncoderFeedback@2-2.02 "
+                        "(plant/faults.py)")
     p.add_argument("--hardware", default="plant.hardware:PlantHardware", help=argparse.SUPPRESS)
     add_bus_arguments(p)
     p.set_defaults(func=run)
@@ -116,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             lockstep_timeout_s=args.lockstep_timeout, startup_timeout_s=args.startup_timeout,
             dc_safe=args.dc_safe, servo_safe=args.servo_safe, log_path=args.log,
             realtime_priority=args.rt_priority, stop_when_fallen_s=args.stop_when_fallen,
-            truth_every=args.truth_every)
+            truth_every=args.truth_every, faults=tuple(args.faults))
     except ValueError as exc:
         raise UserError(str(exc)) from None
     for path in (args.log, args.summary_json):

@@ -57,6 +57,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--idle-poll", action=argparse.BooleanOptionalAction, default=None,
                    help="keep every CPU busy at SCHED_IDLE for the run so a virtual CPU never halts "
                         "(tools/idle_poll.py; default: on in real time, off in lockstep)")
+    p.add_argument("--fault", dest="faults", action="append", default=[], metavar="KIND:MESSAGE@T0-T1",
+                   help="inject a fault at the plant (repeatable), e.g. drop:EncoderFeedback@2-2.02 or "
+                        "lose:DcMotorCmd@2-2.005 (see `hurohil plant --help`); metrics.json says what "
+                        "the firmware and the watchdogs did")
     add_bus_arguments(p)
     p.set_defaults(func=main)
 
@@ -79,6 +83,16 @@ def main(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         raise UserError(f"{out} exists and is not empty; choose another --out")
     plant_argv: list[str] = []
+    if args.faults:
+        from plant.faults import fault_plan
+        from plant.node import CONSUMED
+        from bus.codec import Codec
+        try:
+            fault_plan(args.faults, Codec(), CONSUMED, args.mode == "lockstep")
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+        for spec in args.faults:
+            plant_argv += ["--fault", spec]
     for flag, value in (("--mass-scale", args.mass_scale), ("--friction", args.friction),
                         ("--fsr-gain", args.fsr_gain)):
         if value is not None:
@@ -160,7 +174,8 @@ def print_summary(m: dict[str, Any]) -> None:
                 "zmp_fsr_vs_truth_rms_mm", "yaw_moment_peak_kgcm2s2", "yaw_moment_peak_ma20ms_kgcm2s2",
                 "yaw_moment_peak_planned_kgcm2s2",
                 "steps", "heading_drift_deg", "grf_x_rms_err_N", "grf_z_rms_err_N", "zmp_margin_min_mm",
-                "hand_err_after_1s_mm", "deadline_misses", "host_steal_pct", "frames", "trace"):
+                "hand_err_after_1s_mm", "deadline_misses", "faults", "fault_response", "host_steal_pct",
+                "frames", "trace"):
         if key in m:
             t.add_row(key, fmt(m[key]))
         if key == "host_steal_pct" and m.get("mode") == "realtime" and "idle_poll" in m:

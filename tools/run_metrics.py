@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from firmware_py.pc104 import MODE_SAFE as PC104_MODE_SAFE
+
 NM_TO_KGCM2S2 = 1e4          # 1 N m = 1 kg m^2/s^2 = 1e4 kg cm^2/s^2
 YAW_MA_S = 0.02              # window of the force-plate-like yaw figure, yaw_moment_peak_ma20ms_kgcm2s2
 
@@ -243,6 +245,13 @@ def compute_metrics(out: Path, *, scenario: str, controller: str, mode: str, com
     }
     m["compute_us"] = {"pc104_p50": s104.get("compute_p50_us"), "pc104_p99": s104.get("compute_p99_us"),
                        "plant_step_p50": ps.get("step_p50_us")}
+    if ps.get("faults"):   # what was injected (plant/faults.py) and what the firmware and the plant did
+        m["faults"] = {f["fault"]: int(f["frames"]) for f in ps["faults"]}
+        safe = int(np.count_nonzero(np.asarray(fw["mode"]) == PC104_MODE_SAFE)) if fw is not None and "mode" in fw else None
+        m["fault_response"] = {
+            "pc104_safe_ms": safe, "pc104_feedback_timeouts": int(s104.get("feedback_timeouts", 0)),
+            "dc_watchdog_trips": int(dc.get("trips", 0)), "dc_watchdog_recoveries": int(dc.get("recoveries", 0)),
+            "servo_watchdog_trips": int(sv.get("trips", 0)), "servo_watchdog_recoveries": int(sv.get("recoveries", 0))}
     # where a run's CPU goes, per 1 ms tick and process (loops only, start-up excluded)
     m["cpu_per_tick_us"] = {"plant": ps.get("cpu_per_tick_us")}
     for node, s in (("pc104", s104), ("atmega", satm)):

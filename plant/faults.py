@@ -1,0 +1,128 @@
+"""Faults injected at the plant's CAN interface: frames it does not send, sends garbled, or loses.
+
+Why: a HIL run should show what the firmware does when a sensor board goes quiet or a frame is
+garbled on the wire (the PC104's stale-feedback SAFE mode, the codecs' malformed counts), and what
+the plant's watchdogs do when commands are lost, in a whole run over the bus and, in lockstep, the
+same way every time. A fault names a DBC message and a window of simulated time:
+
+    drop:MESSAGE@T0-T1      the plant does not send MESSAGE (a frame it sends) for ticks in [T0, T1) s
+    corrupt:MESSAGE@T0-T1   it sends MESSAGE one byte short: a malformed frame for every receiver
+    lose:MESSAGE@T0-T1      it discards MESSAGE (a frame it receives) as if the wire had lost it
+
+Ticks are plant ticks (the feedback of tick k and the commands stamped k); T1 is exclusive, so
+``drop:EncoderFeedback@2-2.01`` takes the 10 encoder frames of ticks 2000..2009. A lost command
+counts as missing in the plant's rate monitor, as a frame that never came would; in lockstep the
+plant does not wait for it (it was sent, the fault took it), so the run keeps its pace and its
+determinism.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import can
+
+KINDS = ("drop", "corrupt", "lose")
+_SPEC = re.compile(r"^(?P<kind>[a-z]+):(?P<msg>[A-Za-z0-9_]+)@(?P<t0>[0-9.eE+-]+)-(?P<t1>[0-9.eE+-]+)$")
+_FORM = "KIND:MESSAGE@T0-T1 (e.g. drop:EncoderFeedback@2-2.02, times in simulated seconds)"
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str           # one of KINDS
+    message: str        # DBC message name
+    frame_id: int
+    start_tick: int     # first plant tick it acts on
+    end_tick: int       # first tick it no longer acts on
+
+    @property
+    def spec(self) -> str:
+        return f"{self.kind}:{self.message}@{self.start_tick / 1000:g}-{self.end_tick / 1000:g}"
+
+
+def parse_fault(text: str, sent: dict[str, int], received: dict[str, int], dt_s: float = 1e-3) -> Fault:
+    """One fault from its spec; `sent` / `received` map the plant's DBC messages to frame IDs.
+
+    Raises ValueError with one line saying what is wrong and what would do."""
+    m = _SPEC.match(text.strip())
+    if m is None:
+        raise ValueError(f"fault {text!r} is not {_FORM}")
+    kind, msg = m["kind"], m["msg"]
+    if kind not in KINDS:
+        raise ValueError(f"fault {text!r}: unknown kind {kind!r}; choose one of {', '.join(KINDS)}")
+    pool, what = (received, "receives") if kind == "lose" else (sent, "sends")
+    if msg not in pool:
+        raise ValueError(f"fault {text!r}: {kind} needs a message the plant {what}; choose one of "
+                         f"{', '.join(sorted(pool))}")
+    try:
+        t0, t1 = float(m["t0"]), float(m["t1"])
+    except ValueError:
+        raise ValueError(f"fault {text!r}: the window is not two numbers; write {_FORM}") from None
+    if not (math.isfinite(t0) and math.isfinite(t1)) or t0 < 0 or t1 <= t0:
+        raise ValueError(f"fault {text!r}: the window needs 0 <= T0 < T1 (simulated seconds)")
+    start, end = int(math.ceil(t0 / dt_s - 1e-9)), int(math.ceil(t1 / dt_s - 1e-9))
+    if end <= start:
+        raise ValueError(f"fault {text!r}: the window holds no {dt_s * 1e3:g} ms tick; make it longer")
+    return Fault(kind, msg, pool[msg], start, end)
+
+
+class FaultPlan:
+    """The faults of one run, looked up per frame; counts what each one did."""
+
+    def __init__(self, faults: list[Fault]) -> None:
+        self.faults = list(faults)
+        self.hits = [0] * len(self.faults)
+        self._out: dict[int, list[int]] = {}
+        self._in: dict[int, list[int]] = {}
+        for i, f in enumerate(self.faults):
+            (self._in if f.kind == "lose" else self._out).setdefault(f.frame_id, []).append(i)
+
+    def outgoing(self, frame: can.Message, tick: int) -> can.Message | None:
+        """The frame to send at plant tick `tick`: as it is, None (dropped), or garbled."""
+        idx = self._out.get(frame.arbitration_id)
+        if idx is None:
+            return frame
+        for i in idx:
+            f = self.faults[i]
+            if f.start_tick <= tick < f.end_tick:
+                self.hits[i] += 1
+                if f.kind == "drop":
+                    return None
+                data = bytes(frame.data[:-1])           # one byte short: no receiver can decode it
+                return can.Message(arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended_id,
+                                   is_fd=frame.is_fd, bitrate_switch=frame.bitrate_switch, data=data,
+                                   dlc=len(data), check=False)
+        return frame
+
+    def loses(self, frame_id: int, stamp: int) -> bool:
+        """Whether a received frame stamped `stamp` (the tick it answers) is lost to a fault."""
+        idx = self._in.get(frame_id)
+        if idx is None:
+            return False
+        for i in idx:
+            f = self.faults[i]
+            if f.start_tick <= stamp < f.end_tick:
+                self.hits[i] += 1
+                return True
+        return False
+
+    def summary(self) -> list[dict[str, object]]:
+        return [{"fault": f.spec, "frames": n} for f, n in zip(self.faults, self.hits)]
+
+
+def fault_plan(specs: list[str] | tuple[str, ...], codec, consumed: tuple[str, ...], lockstep: bool,
+               dt_s: float = 1e-3) -> FaultPlan | None:
+    """The FaultPlan for a run's fault specs (None for none); ValueError names the first bad one.
+
+    `consumed`: the messages the plant takes (the ones a 'lose' fault can name)."""
+    if not specs:
+        return None
+    sent = {m.name: m.frame_id for m in codec.db.messages if "PLANT" in (m.senders or ())}
+    received = {n: codec.message(n).frame_id for n in consumed}
+    faults = [parse_fault(s, sent, received, dt_s) for s in specs]
+    for f in faults:
+        if lockstep and f.message == "SimTick":
+            raise ValueError(f"fault {f.spec!r}: SimTick is the lockstep clock, without it the nodes cannot "
+                             "answer the tick at all; fault it with --mode realtime, or fault a feedback frame")
+    return FaultPlan(faults)

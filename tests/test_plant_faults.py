@@ -1,0 +1,112 @@
+"""plant/faults.py: fault specs, what a FaultPlan does to frames, and a whole run with faults over the bus.
+
+End to end (`hurohil run stand --fault ...`, plant and firmware in their own processes): an encoder
+board that goes quiet for 20 ms sends the PC104 into SAFE mode and back; 10 ms of lost DcMotorCmd
+trips the plant's DC watchdog and it recovers; a garbled FSR frame is counted malformed; and the
+run is the same frame for frame when repeated, as every lockstep run is.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from bus.codec import Codec
+from plant.faults import FaultPlan, fault_plan, parse_fault
+from plant.node import CONSUMED
+
+REPO = Path(__file__).resolve().parents[1]
+SENT = {"EncoderFeedback": 0x10, "SimTick": 0x1}
+RECEIVED = {"DcMotorCmd": 0x20}
+
+
+def test_window_is_half_open_in_plant_ticks():
+    f = parse_fault("drop:EncoderFeedback@2-2.01", SENT, RECEIVED)
+    assert (f.kind, f.message, f.frame_id, f.start_tick, f.end_tick) == ("drop", "EncoderFeedback", 0x10, 2000, 2010)
+    assert f.spec == "drop:EncoderFeedback@2-2.01"
+    assert parse_fault("lose:DcMotorCmd@0.0005-0.003", SENT, RECEIVED).start_tick == 1   # first whole tick in it
+
+
+@pytest.mark.parametrize("spec, says", [
+    ("drop:EncoderFeedback", "is not KIND:MESSAGE@T0-T1"),
+    ("smash:EncoderFeedback@1-2", "unknown kind 'smash'"),
+    ("drop:DcMotorCmd@1-2", "a message the plant sends"),
+    ("lose:EncoderFeedback@1-2", "a message the plant receives"),
+    ("drop:EncoderFeedback@2-1", "0 <= T0 < T1"),
+    ("drop:EncoderFeedback@1.0001-1.0004", "holds no 1 ms tick"),
+])
+def test_bad_specs_say_what_is_wrong(spec, says):
+    with pytest.raises(ValueError, match=says.replace("(", r"\(")):
+        parse_fault(spec, SENT, RECEIVED)
+
+
+def test_simtick_cannot_be_faulted_in_lockstep_only():
+    codec = Codec()
+    with pytest.raises(ValueError, match="lockstep clock"):
+        fault_plan(["drop:SimTick@1-2"], codec, CONSUMED, lockstep=True)
+    assert fault_plan(["drop:SimTick@1-2"], codec, CONSUMED, lockstep=False) is not None
+    assert fault_plan([], codec, CONSUMED, lockstep=True) is None
+
+
+def test_plan_drops_garbles_and_loses_only_inside_its_windows():
+    plan = FaultPlan([parse_fault("drop:EncoderFeedback@0.01-0.012", SENT, RECEIVED),
+                      parse_fault("corrupt:SimTick@0.02-0.021", SENT, RECEIVED),
+                      parse_fault("lose:DcMotorCmd@0.03-0.033", SENT, RECEIVED)])
+    enc = can.Message(arbitration_id=0x10, data=bytes(range(24)), is_fd=True, is_extended_id=False)
+    tick = can.Message(arbitration_id=0x1, data=bytes(5), is_extended_id=False)
+    assert plan.outgoing(enc, 9) is enc and plan.outgoing(enc, 12) is enc
+    assert plan.outgoing(enc, 10) is None and plan.outgoing(enc, 11) is None
+    bad = plan.outgoing(tick, 20)
+    assert bad is not tick and bad.arbitration_id == 0x1 and len(bad.data) == 4 and bad.dlc == 4
+    assert plan.outgoing(tick, 21) is tick
+    assert [plan.loses(0x20, s) for s in (29, 30, 32, 33)] == [False, True, True, False]
+    assert not plan.loses(0x10, 30)                      # only the message the fault names
+    assert [f["frames"] for f in plan.summary()] == [2, 1, 2]
+
+
+def _run(out: Path, *faults: str) -> dict:
+    argv = [sys.executable, "-m", "tools.cli", "run", "stand", "--duration", "1.2", "--out", str(out),
+            "--no-plots", "--no-progress"]
+    for f in faults:
+        argv += ["--fault", f]
+    proc = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads((out / "metrics.json").read_text())
+
+
+FAULTS = ("drop:EncoderFeedback@0.3-0.32", "lose:DcMotorCmd@0.6-0.61", "corrupt:FsrFeedback@0.9-0.901")
+
+
+@pytest.fixture(scope="module")
+def fault_runs(tmp_path_factory) -> tuple[Path, dict, Path, dict]:
+    a, b = tmp_path_factory.mktemp("fault_a"), tmp_path_factory.mktemp("fault_b")
+    return a, _run(a / "run", *FAULTS), b, _run(b / "run", *FAULTS)
+
+
+@pytest.mark.slow
+def test_faults_over_the_bus_reach_the_firmware_and_the_watchdogs(fault_runs):
+    out, m, _b, _mb = fault_runs
+    assert m["faults"] == {"drop:EncoderFeedback@0.3-0.32": 20, "lose:DcMotorCmd@0.6-0.61": 10,
+                           "corrupt:FsrFeedback@0.9-0.901": 1}
+    r = m["fault_response"]
+    # 20 ticks without encoders: stale from the 5th, SAFE until fresh feedback is back
+    assert 10 <= r["pc104_safe_ms"] <= 20 and r["pc104_feedback_timeouts"] == 21   # 20 encoder + 1 FSR
+    assert r["dc_watchdog_trips"] == 1 and r["dc_watchdog_recoveries"] == 1
+    assert m["deadline_misses"]["DcMotorCmd"] == 10
+    assert m["frames"]["malformed"] == 1                     # the PC104 counted the garbled FSR frame
+    assert not m["fell"]
+    fw = np.load(out / "run" / "pc104.npz")
+    assert int(fw["mode"][-1]) == 1                          # RUN again at the end
+
+
+@pytest.mark.slow
+def test_a_run_with_faults_repeats_frame_for_frame(fault_runs):
+    a, _ma, b, _mb = fault_runs
+    pa, pb = np.load(a / "run" / "plant.npz"), np.load(b / "run" / "plant.npz")
+    for key in ("encoders", "fsr_adc", "dc_duty", "dc_safe", "leg_q"):
+        assert np.array_equal(pa[key], pb[key]), key
