@@ -119,3 +119,25 @@ def test_the_realtime_summary_explains_misses_only_when_there_are_many():
     quiet = realtime_note({**base, "host_steal_pct": 0.2, "deadline_misses": {"DcMotorCmd": 250}})
     assert quiet is not None and "hypervisor" not in quiet
     assert realtime_note({**base, "mode": "lockstep", "deadline_misses": {"DcMotorCmd": 250}}) is None
+
+
+def test_param_overrides_the_scenarios_plant_parameters_and_its_judging_window(tmp_path):
+    """`--param angle_deg=3 --param start_s=0.5`: the board tilts 3 deg from 0.5 s, and the ZMP
+    error is judged from the end of that tilt (plus the settling second), not the default's."""
+    import numpy as np
+    out = tmp_path / "run"
+    m = _run(out, "--param", "angle_deg=3", "--param", "start_s=0.5", "--duration", "3", "--no-plots")
+    assert m["plant_params"] == {"angle_deg": 3, "start_s": 0.5, "rate_deg_s": 2.5}
+    board = np.load(out / "plant.npz")["board_angle"]
+    assert abs(np.degrees(np.abs(board).max()) - 3.0) < 0.05
+    tilt_starts = np.flatnonzero(np.abs(board) > 1e-6)[0] * 1e-3
+    assert abs(tilt_starts - 0.5) < 0.01
+    assert m["fell"] is False and m["zmp_x_err_rms_mm"] is not None   # judged over 2.7..3 s
+
+
+def test_param_a_scenario_does_not_take_is_one_line_before_anything_starts(tmp_path, capsys):
+    from tools.cli import main
+    assert main(["run", "tilt-board", "--param", "angle=3", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no parameter(s) ['angle']" in err[0] and "angle_deg" in err[0]
+    assert not (tmp_path / "x").exists()

@@ -14,7 +14,7 @@ from bus.spec import add_bus_arguments, open_bus, spec_from_args
 log = logging.getLogger(__name__)
 
 
-def _param(item: str) -> tuple[str, Any]:
+def scenario_param(item: str) -> tuple[str, Any]:
     """KEY=VALUE; VALUE is JSON when it parses (5, 2.5, true, null, [8, 0, 0]), a list of numbers
     when comma-separated (8,0,0), else a string."""
     key, sep, value = item.partition("=")
@@ -60,7 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                     "for the firmware each tick; realtime: it steps on the wall clock every 1 ms.")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--scenario", default="flat", help="scenario name: flat, tilt-board, push")
-    p.add_argument("--param", dest="params", action="append", type=_param, default=[], metavar="KEY=VALUE",
+    p.add_argument("--param", dest="params", action="append", type=scenario_param, default=[], metavar="KEY=VALUE",
                    help="scenario parameter (repeatable), e.g. --param angle_deg=5 --param start_s=2 "
                         "(tilt-board) or --param force_n=8,0,0 --param time_s=1 (push)")
     p.add_argument("--duration", type=_positive, metavar="S", help="sim seconds to run (default: until Ctrl-C)")

@@ -8,6 +8,7 @@ each process's log and summary.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -17,6 +18,7 @@ from typing import Any
 from bus.spec import add_bus_arguments, spec_from_args
 from tools.cli import UserError
 from tools.cmd_firmware import FEEDFORWARDS, bus_argv
+from tools.cmd_plant import scenario_param
 from tools.run_scenarios import SCENARIOS, get_scenario
 
 PROCESS_LOCAL_INTERFACES = ("virtual",)   # python-can buses that reach no other process
@@ -46,6 +48,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         "--servo-calibration names its table")
     p.add_argument("--servo-calibration", metavar="FILE|datasheet", default=None,
                    help="the Atmega's servo trim table (see `hurohil firmware --help`)")
+    p.add_argument("--param", dest="params", action="append", type=scenario_param, default=[], metavar="KEY=VALUE",
+                   help="plant scenario parameter over the scenario's own (repeatable), e.g. tilt-board "
+                        "--param angle_deg=8, push --param force_n=12,0,0 (see `hurohil plant --help`)")
     p.add_argument("--mass-scale", type=float, default=None, help="plant perturbation: link mass factor")
     p.add_argument("--friction", type=float, default=None, help="plant perturbation: ground friction")
     p.add_argument("--fsr-gain", type=float, default=None, help="plant perturbation: FSR gain factor")
@@ -72,6 +77,14 @@ def main(args: argparse.Namespace) -> int:
         sc = get_scenario(args.scenario)
     except KeyError as exc:
         raise UserError(str(exc.args[0])) from None
+    if args.params:    # the experiment with other plant parameters: checked here, judged by them
+        from plant.scenarios import make_scenario
+        params = {**sc.plant_params, **dict(args.params)}
+        try:
+            make_scenario(sc.plant_scenario, params)
+        except ValueError as exc:
+            raise UserError(f"--param: {exc}") from None
+        sc = dataclasses.replace(sc, plant_params=params)
     if args.duration is not None and args.duration <= 0:
         raise UserError(f"--duration must be > 0 s, got {args.duration}")
     bus_spec = spec_from_args(args)
@@ -131,6 +144,7 @@ def main(args: argparse.Namespace) -> int:
         metrics["cpu_per_tick_us"]["recorder"] = result.recorder_cpu_s / ticks * 1e6
     if sc.motion == "walk":
         metrics["feedforward"] = args.feedforward
+    metrics["plant_params"] = dict(sc.plant_params)
     metrics["host_steal_pct"] = steal
     metrics["idle_poll"] = opt.idle_poll
     metrics["interrupted"] = result.interrupted
