@@ -108,7 +108,8 @@ class FaultPlan:
         return False
 
     def summary(self) -> list[dict[str, object]]:
-        return [{"fault": f.spec, "frames": n} for f, n in zip(self.faults, self.hits)]
+        return [{"fault": f.spec, "frames": n, "start_s": f.start_tick / 1000, "end_s": f.end_tick / 1000}
+                for f, n in zip(self.faults, self.hits)]
 
 
 def fault_plan(specs: list[str] | tuple[str, ...], codec, consumed: tuple[str, ...], lockstep: bool,

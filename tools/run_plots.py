@@ -1,6 +1,7 @@
 """PNG plots of a run: ZMP (measured, desired, ground truth), yaw moment, joint tracking."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ def plot_run(out: Path) -> list[Path]:
     fw = _load(out / "pc104.npz")
     plt = _plt()
     written: list[Path] = []
+    faults = _fault_windows(out)
     if fw is not None and "zmp_meas" in fw:
         fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
         t = fw["fb_tick"] * 1e-3
@@ -31,6 +33,7 @@ def plot_run(out: Path) -> list[Path]:
                 ax.plot(plant["t"], plant["zmp_xy"][:, i] * 1e3, label="ground truth", lw=0.8, alpha=0.7)
             ax.set_ylabel(f"ZMP {axis} [mm]")
             ax.grid(True, alpha=0.3)
+        _shade(axes, faults)
         axes[0].legend(loc="best", fontsize=8)
         axes[-1].set_xlabel("time [s]")
         fig.suptitle("ZMP in the feet frame")
@@ -46,6 +49,7 @@ def plot_run(out: Path) -> list[Path]:
         ax.set_ylabel("yaw moment [kg cm^2/s^2]")
         ax.set_xlabel("time [s]")
         ax.grid(True, alpha=0.3)
+        _shade([ax], faults)
         ax.legend(fontsize=8)
         written.append(_save(fig, out / "yaw_moment.png", plt))
     if fw is not None and "q_des" in fw:
@@ -58,6 +62,7 @@ def plot_run(out: Path) -> list[Path]:
             ax.plot(t, np.degrees(fw["leg_q"][:, i]), lw=0.7, label="encoder")
             ax.set_title(names[i], fontsize=8)
             ax.tick_params(labelsize=7)
+        _shade(list(axes.flat), faults)
         axes[0, 0].legend(fontsize=7)
         fig.suptitle("leg joint tracking [deg]")
         written.append(_save(fig, out / "joints.png", plt))
@@ -149,6 +154,22 @@ def plot_ifpc(out: Path, fw: dict[str, np.ndarray], plant: dict[str, np.ndarray]
         ax.set_title("CoM ellipse (paper Fig. 4)")
         written.append(_save(fig, out / "ifpc_com.png", plt))
     return written
+
+
+def _fault_windows(out: Path) -> list[tuple[str, float, float]]:
+    """(spec, start s, end s) of the faults the plant injected (plant_summary.json), if any."""
+    try:
+        faults = json.loads((out / "plant_summary.json").read_text()).get("faults") or []
+    except (OSError, ValueError):
+        return []
+    return [(str(f["fault"]), float(f["start_s"]), float(f["end_s"])) for f in faults if "start_s" in f]
+
+
+def _shade(axes, faults: list[tuple[str, float, float]]) -> None:  # type: ignore[no-untyped-def]
+    """Mark each injected fault's window, labelled on the first axis (for its legend)."""
+    for i, ax in enumerate(axes):
+        for j, (spec, t0, t1) in enumerate(faults):
+            ax.axvspan(t0, t1, color=f"C{3 + j % 6}", alpha=0.2, lw=0, label=f"fault {spec}" if i == 0 else None)
 
 
 def _save(fig, path: Path, plt) -> Path:  # type: ignore[no-untyped-def]
