@@ -110,3 +110,11 @@ def test_a_run_with_faults_repeats_frame_for_frame(fault_runs):
     pa, pb = np.load(a / "run" / "plant.npz"), np.load(b / "run" / "plant.npz")
     for key in ("encoders", "fsr_adc", "dc_duty", "dc_safe", "leg_q"):
         assert np.array_equal(pa[key], pb[key]), key
+
+
+def test_run_plots_find_the_fault_windows_in_the_plant_summary(tmp_path):
+    from tools.run_plots import _fault_windows
+    assert _fault_windows(tmp_path) == []                   # no summary: nothing to shade
+    plan = FaultPlan([parse_fault("drop:EncoderFeedback@0.3-0.32", SENT, RECEIVED)])
+    (tmp_path / "plant_summary.json").write_text(json.dumps({"faults": plan.summary()}))
+    assert _fault_windows(tmp_path) == [("drop:EncoderFeedback@0.3-0.32", 0.3, 0.32)]
