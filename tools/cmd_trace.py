@@ -5,6 +5,8 @@ stats   per-message counts, periods, cycle-time conformance, counters, decode er
 decode  decoded signals with timestamps, streamed as CSV (long format) or JSON lines.
 plot    signals against time, one axis per unit; --zmp for the ZMP view of a hurohil trace.
 check   one line per violation and exit 1 (cycle time, counters, decoding), else exit 0.
+replay  a recorded run's inputs into a firmware node again; exit 1 if its answers differ
+        (tools.trace_replay).
 
 Reading is python-can's (tools.trace_io), decoding cantools' through bus.codec; the statistics
 and their definitions live in tools.trace_stats.
@@ -15,6 +17,8 @@ import argparse
 import functools
 import json
 import os
+import shlex
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -276,6 +280,92 @@ def _check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay(args: argparse.Namespace) -> int:
+    import tempfile
+    import uuid
+    from tools.trace_replay import build_plan, node_command, node_ids, replay, start_node, wait_for_node
+    node = args.node.upper()
+    path = Path(args.run)
+    run_dir = path if path.is_dir() else path.parent
+    if path.is_dir():
+        traces = sorted(p for p in path.iterdir() if p.name.startswith("trace."))
+        if not traces:
+            raise UserError(f"{path}: no trace.blf or trace.asc in this folder; give a run folder or a trace file")
+        path = traces[0]
+    start = not args.no_start
+    if start and not (run_dir / "command.json").exists():
+        raise UserError(f"{run_dir}: no command.json to start the {args.node} from; give a `hurohil run` folder, "
+                        "or --no-start with the node already on the bus (bus flags)")
+    try:
+        extra = shlex.split(args.firmware_args)
+    except ValueError as exc:
+        raise UserError(f"--firmware-args {args.firmware_args!r}: {exc}") from None
+    if extra and not start:
+        raise UserError("--firmware-args needs a node this command starts (drop --no-start)")
+    codec = Codec()
+    source = TraceSource(path)
+    plan = build_plan(source, codec, node)
+    if source.stop_line():
+        print(f"trace replay: {source.stop_line()}", file=sys.stderr)
+    if not plan.order:
+        raise UserError(f"{path}: the recording holds no frame the {args.node} sent after the first SimTick; "
+                        "nothing to compare")
+    spec = spec_from_args(args)
+    proc = None
+    tmp = tempfile.TemporaryDirectory(prefix="hurohil-replay-")
+    try:
+        if start:
+            from bus.spec import BusSpec
+            channel = f"replay-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+            spec = BusSpec(interface="hurohil", channel=channel)
+            argv = node_command(run_dir, node, channel, extra)
+            proc = start_node(argv, Path(tmp.name) / "node.log")
+        bus = open_bus(spec, can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False}
+                                          for i in node_ids(codec, node)])
+        try:
+            alive = (lambda: proc.poll() is None) if proc is not None else (lambda: True)
+            if not wait_for_node(bus, set(node_ids(codec, node)), args.startup_timeout, alive):
+                tail = (Path(tmp.name) / "node.log").read_text().strip()[-1500:] if start else ""
+                why = "exited" if not alive() else f"sent nothing within {args.startup_timeout:g} s"
+                raise UserError(f"the {args.node} {why} on {spec.describe()}"
+                                + (f"; its log ends:\n{tail}" if tail else ""))
+            stopping = codec.encode("SimTick", {"Tick": plan.ticks, "Mode": 2})
+            res = replay(plan, bus, codec, answer_timeout_s=args.answer_timeout, alive=alive,
+                         stopping_frame=stopping)
+        finally:
+            bus.shutdown()
+        if proc is not None:
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.terminate()
+                proc.wait(10)
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+        tmp.cleanup()
+    same = not res.missing and not res.departures
+    if args.json:
+        print(json.dumps({"trace": str(path), "node": args.node, "ticks": plan.ticks, "same": same,
+                          "firmware_args": extra, **res.as_dict()}))
+    else:
+        print(f"trace replay: {plan.ticks} ticks of {path} into the {args.node}"
+              + (f" ({' '.join(extra)})" if extra else "") + f", {res.wall_s:.1f} s")
+        for name, (n, ok) in res.per_message.items():
+            print(f"  {name:<16} {ok:>6} of {n:>6} identical")
+        if res.first is not None:
+            f = res.first
+            print(f"  first departure: tick {f.tick}, {f.message}.{f.signal} recorded {f.recorded!r}, "
+                  f"replayed {f.replayed!r} ({len(res.departures)} frames differ)")
+            worst = sorted(res.max_abs_diff.items(), key=lambda kv: -kv[1])[:5]
+            print("  largest differences: " + ", ".join(f"{k} {v:.4g}" for k, v in worst))
+        if res.missing:
+            name, tick = res.missing[0]
+            print(f"  {len(res.missing)} recorded frames never came back, the first {name} of tick {tick}")
+        print("  same answers, frame for frame" if same else "  answers differ from the recording")
+    return 0 if same else 1
+
+
 # ---- parser ---------------------------------------------------------------------------------
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("trace", help="inspect CAN logs: stats, decode, plot, check",
@@ -339,3 +429,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--max-lines", type=int, help="print at most this many violation lines (all are counted)")
     c.add_argument("--full-decode", action="store_true", help="decode every frame with cantools (slower)")
     c.set_defaults(func=_pipe_safe(_check))
+
+    r = sub.add_parser("replay", help="a recorded run's inputs into a firmware node again; exit 1 if its answers differ",
+                       description=__import__("tools.trace_replay", fromlist=["x"]).__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("run", help="a `hurohil run` folder (its trace and command.json), or a trace file")
+    r.add_argument("--node", choices=("pc104", "atmega"), default="pc104", help="node to replay into (default pc104)")
+    r.add_argument("--no-start", action="store_true",
+                   help="do not start the node: replay onto the bus the flags name, where it already listens")
+    r.add_argument("--answer-timeout", type=float, default=2.0, metavar="S",
+                   help="wall seconds to wait for each recorded answer (default 2)")
+    r.add_argument("--startup-timeout", type=float, default=60.0, metavar="S",
+                   help="wall seconds to wait for the node's first frame (default 60)")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    add_bus_arguments(r)
+    r.add_argument("--firmware-args", default="", metavar="'FLAGS'",
+                   help="extra flags for the node started, as one string: --firmware-args='--zmp-x-mm -10'")
+    r.set_defaults(func=_replay)
