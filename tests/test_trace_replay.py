@@ -1,8 +1,9 @@
-"""tools/trace_replay.py and `hurohil trace replay`: a recorded run's inputs into a firmware node again.
+"""tools/trace_replay.py and `hurohil trace replay`: a recorded run's inputs into a node again.
 
-Units on frames made with the DBC's codec; end to end on a short `hurohil run stand`: the PC104
-and the Atmega, started from the run's command.json on a fresh embedded-bus channel, give the
-recorded answers frame for frame; a changed firmware flag shows where they depart (exit 1).
+Units on frames made with the DBC's codec; end to end on a short `hurohil run stand`: the PC104,
+the Atmega and the plant, each started from the run's command.json on a fresh embedded-bus
+channel, give the recorded answers frame for frame; a changed firmware flag shows where they
+depart (exit 1).
 """
 from __future__ import annotations
 
@@ -90,12 +91,15 @@ def test_replayed_nodes_give_the_recorded_answers_frame_for_frame(stand_run):
     assert r["per_message"]["DcMotorCmd"] == [1500, 1500] and r["compared"] > 1500
     rc, r = _replay(stand_run, "--node", "atmega")
     assert rc == 0 and r["same"] and r["per_message"]["ServoPulse"][1] == 75
+    rc, r = _replay(stand_run, "--node", "plant")           # the recorded commands into the plant
+    assert rc == 0 and r["same"] and r["per_message"]["SimGroundTruth"] == [150, 150]
+    assert r["per_message"]["EncoderFeedback"] == [1500, 1500]
 
 
 @pytest.mark.slow
 def test_a_changed_firmware_flag_departs_and_says_where(stand_run):
-    rc, r = _replay(stand_run, "--firmware-args=--zmp-x-mm -10")
-    assert rc == 1 and not r["same"] and r["firmware_args"] == ["--zmp-x-mm", "-10"]
+    rc, r = _replay(stand_run, "--node-args=--zmp-x-mm -10")
+    assert rc == 1 and not r["same"] and r["node_args"] == ["--zmp-x-mm", "-10"]
     first = r["first_departure"]
     assert first["message"] == "Pc104Telemetry" and first["signal"] == "ZmpDesX"
     assert first["recorded"] == pytest.approx(-0.015) and first["replayed"] == pytest.approx(-0.010)

@@ -297,11 +297,11 @@ def _replay(args: argparse.Namespace) -> int:
         raise UserError(f"{run_dir}: no command.json to start the {args.node} from; give a `hurohil run` folder, "
                         "or --no-start with the node already on the bus (bus flags)")
     try:
-        extra = shlex.split(args.firmware_args)
+        extra = shlex.split(args.node_args)
     except ValueError as exc:
-        raise UserError(f"--firmware-args {args.firmware_args!r}: {exc}") from None
+        raise UserError(f"--node-args {args.node_args!r}: {exc}") from None
     if extra and not start:
-        raise UserError("--firmware-args needs a node this command starts (drop --no-start)")
+        raise UserError("--node-args needs a node this command starts (drop --no-start)")
     codec = Codec()
     source = TraceSource(path)
     plan = build_plan(source, codec, node)
@@ -347,7 +347,7 @@ def _replay(args: argparse.Namespace) -> int:
     same = not res.missing and not res.departures
     if args.json:
         print(json.dumps({"trace": str(path), "node": args.node, "ticks": plan.ticks, "same": same,
-                          "firmware_args": extra, **res.as_dict()}))
+                          "node_args": extra, **res.as_dict()}))
     else:
         print(f"trace replay: {plan.ticks} ticks of {path} into the {args.node}"
               + (f" ({' '.join(extra)})" if extra else "") + f", {res.wall_s:.1f} s")
@@ -434,7 +434,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        description=__import__("tools.trace_replay", fromlist=["x"]).__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("run", help="a `hurohil run` folder (its trace and command.json), or a trace file")
-    r.add_argument("--node", choices=("pc104", "atmega"), default="pc104", help="node to replay into (default pc104)")
+    r.add_argument("--node", choices=("pc104", "atmega", "plant"), default="pc104",
+                   help="node to replay into (default pc104); plant: the recorded commands into the plant")
     r.add_argument("--no-start", action="store_true",
                    help="do not start the node: replay onto the bus the flags name, where it already listens")
     r.add_argument("--answer-timeout", type=float, default=2.0, metavar="S",
@@ -443,6 +444,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="wall seconds to wait for the node's first frame (default 60)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     add_bus_arguments(r)
-    r.add_argument("--firmware-args", default="", metavar="'FLAGS'",
-                   help="extra flags for the node started, as one string: --firmware-args='--zmp-x-mm -10'")
+    r.add_argument("--node-args", default="", metavar="'FLAGS'",
+                   help="extra flags for the node started, as one string: --node-args='--zmp-x-mm -10' "
+                        "(the PC104), --node-args='--mass-scale 1.1' (the plant)")
     r.set_defaults(func=_replay)

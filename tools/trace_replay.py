@@ -11,7 +11,9 @@ wherever the recording holds one of the node's own frames, waits until the node 
 frame (same message, same Tick) before it goes on. Frames before the recording's first SimTick
 (start-up chatter) are neither sent nor compared; the recording's stopping SimTick ends the node.
 The node is started from the run's command.json on a fresh embedded-bus channel, or (no_start)
-is whatever listens on the bus given: e.g. a firmware on a real CAN interface.
+is whatever listens on the bus given: e.g. a firmware on a real CAN interface. The plant is a node
+like the others: replayed the recorded commands, its feedback and ground truth say whether a
+change to the plant moved the physics, and from which tick.
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ MODE_STOPPING = 2     # SimTick.Mode of the plant's last frame
 @dataclass
 class ReplayPlan:
     """What to send, in order, and where the recording says the node had answered."""
-    node: str                                            # DBC node name: PC104 | ATMEGA
+    node: str                                            # DBC node name: PC104 | ATMEGA | PLANT
     steps: list[tuple[str, Any]] = field(default_factory=list)   # ("send", Message) | ("wait", key)
     recorded: dict[tuple[str, int], dict[str, float]] = field(default_factory=dict)
     order: list[tuple[str, int]] = field(default_factory=list)   # recorded keys in trace order
@@ -205,9 +207,10 @@ def replay(plan: ReplayPlan, bus: can.BusABC, codec, *, answer_timeout_s: float 
 def node_command(run_dir: Path, node: str, channel: str, extra: list[str]) -> list[str]:
     """The node's command line from a run's command.json, moved onto `channel` (embedded bus)."""
     import json
-    key = {"PC104": "firmware_pc104", "ATMEGA": "firmware_atmega"}[node]
+    key = {"PC104": "firmware_pc104", "ATMEGA": "firmware_atmega", "PLANT": "plant"}[node]
     argv = list(json.loads((run_dir / "command.json").read_text())[key])
-    for flag in ("--log", "--summary-dir", "--interface", "--channel", "--bitrate", "--data-bitrate"):
+    for flag in ("--log", "--summary-dir", "--summary-json", "--interface", "--channel", "--bitrate",
+                 "--data-bitrate"):
         while flag in argv:
             i = argv.index(flag)
             del argv[i:i + 2]
