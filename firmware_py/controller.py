@@ -48,5 +48,5 @@ class Controller(Protocol):
     def update(self, sensors: Sensors) -> Command: ...
 
     def safe(self, sensors: Sensors) -> Command:
-        """What to send while feedback is stale (motors disabled, upper body held)."""
+        """What to send while feedback is stale (e.g. brake: duty 0 enabled; upper body held)."""
         ...

@@ -114,6 +114,9 @@ def hip_pendulum(model: RobotModel, leg_q: np.ndarray) -> PendulumParams:
                           alpha=float(math.atan2(r[0], r[2])), z_o=z_o, joint_sign=-s)
 
 
+RESUME_S = 0.05    # s: the bumpless return from SAFE mode (HuroSotController._bumpless)
+
+
 class HuroSotController:
     """Controller protocol of firmware_py.controller for seed 000."""
 
@@ -161,6 +164,8 @@ class HuroSotController:
         self._calib: list[np.ndarray] = []
         self.calibrated = False
         self.upper = self.plan.upper_q[0].copy()
+        self._resuming = False                 # SAFE mode ended: the next update starts a bumpless return
+        self._resume: tuple[int, list[float]] | None = None   # (tick, leg angles) where it started
         self.run_tick0: int | None = None
         # ZMP reaction of the compensation's own swing, per rad/s^2 of theta (x, y): the COM of
         # the swung part accelerates by l_u theta_ddot, which moves the ZMP by -(m_u/M) z l_u theta_ddot / g
@@ -238,6 +243,8 @@ class HuroSotController:
             tau_ff = plan.tau_ff[i].tolist()
             if phase == "ramp":
                 tau_ff = [t * ramp_a for t in tau_ff]
+        if self._resuming or self._resume is not None:
+            q_des = self._bumpless(s, q_des)
         duty = self.pid.update_list(q_des, s.leg_q.tolist(), tau_ff)
         meas = (zx, zy)                    # nan, nan when not valid
         yaw = float(plan.yaw_moment[i]) if phase == "run" else 0.0
@@ -253,5 +260,26 @@ class HuroSotController:
                "plan_index": i, "step_index": int(plan.info["step_of"][i]) if "step_of" in plan.info else 0}
         return Command(duty=duty, upper_targets=upper, telemetry=tel, log=log)
 
+    def _bumpless(self, s: Sensors, q_des: list[float]) -> list[float]:
+        """After SAFE mode: the joint targets start where the legs are and reach the plan's in
+        RESUME_S (raised cosine), so the PIDs take over without the kick of the error the legs
+        gathered while the motors braked."""
+        if self._resuming:
+            self._resuming = False
+            self._resume = (s.tick, s.leg_q.tolist())
+        t0, q0 = self._resume
+        a = (s.tick - t0) * 1e-3 / RESUME_S
+        if a >= 1.0:
+            self._resume = None
+            return q_des
+        w = 0.5 - 0.5 * math.cos(math.pi * a)
+        return [q + w * (qd - q) for q, qd in zip(q0, q_des)]
+
     def safe(self, s: Sensors) -> Command:
-        return Command(duty=np.zeros(len(LEG_JOINTS)), upper_targets=self.upper, enable=False)
+        """Stale feedback: the H-bridges brake (duty 0 with the bridges enabled shorts the windings:
+        the back-EMF damps the legs, and the robot sinks slowly instead of folding as with open
+        bridges), the upper body holds, and the return to RUN is bumpless."""
+        self.pid.forget_rate()
+        self._resuming = True
+        self._resume = None
+        return Command(duty=np.zeros(len(LEG_JOINTS)), upper_targets=self.upper, enable=True)

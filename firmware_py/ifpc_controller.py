@@ -350,4 +350,6 @@ class IfpcPc104Controller:
         return Command(duty=duty, upper_targets=upper, telemetry=tel, log=log)
 
     def safe(self, s: Sensors) -> Command:
-        return Command(duty=np.zeros(12), upper_targets=self.upper, enable=False)
+        """Stale feedback: brake (duty 0, bridges enabled), upper body held (HuroSotController.safe)."""
+        self.pid.forget_rate()
+        return Command(duty=np.zeros(12), upper_targets=self.upper, enable=True)

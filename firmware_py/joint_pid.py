@@ -86,6 +86,13 @@ class JointPid:
         self._d_alpha = self.dt / (tau_f + self.dt)
         self.reset()
 
+    def forget_rate(self) -> None:
+        """Start the joint-speed estimate afresh at the next update: after a gap in the encoder
+        stream (stale feedback), the difference to the last reading before the gap over one period
+        would be a speed many times the real one, and a kick of the D term."""
+        self._last = None
+        self._velocity = [0.0] * len(LEG_JOINTS)
+
     def reset(self, measured: np.ndarray | None = None) -> None:
         n = len(LEG_JOINTS)
         # the state as python floats: on 12 elements a loop of float arithmetic is ~3x faster than

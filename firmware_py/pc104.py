@@ -13,9 +13,13 @@ the plant's and count phase slips as misses (measured: ~45 % "missing" + "duplic
 nothing late). If SimTick stops, the feedback timeout and the stale rule take over.
 
 Stale feedback: when the newest encoder, FSR or IMU frame is ``stale_periods`` (5) periods old the
-node enters SAFE mode: H-bridges open (coast), upper body held, Pc104Status.Mode = SAFE with the
-stale flags. It returns to RUN by itself when fresh feedback comes back (the plant's watchdog,
-not this node, is what protects the hardware when the PC104 itself dies).
+node enters SAFE mode: the controller's safe command (HuroSot and IFPC: the H-bridges brake, duty
+0 with the bridges enabled; the upper body holds), Pc104Status.Mode = SAFE with the stale flags.
+It returns to RUN by itself when fresh feedback comes back, without a kick (the speed estimate
+restarts, HuroSot's joint targets blend back in 50 ms). Braking rather than opening the bridges,
+measured on `stand` with the encoder frames dropped (plant/faults.py): 20 ms, ZMP error RMS over
+the next 3 s 4.1 -> 2.5 mm; 50 ms, fell at 3.16 s -> stands (5.6 mm); 100 ms falls either way.
+The plant's watchdog, not this node, is what protects the hardware when the PC104 itself dies.
 """
 from __future__ import annotations
 
@@ -195,7 +199,7 @@ class Pc104Node:
         send_frame(self.bus, can.Message(data=data, dlc=len(data), **fields))
 
     def _write(self, tick: int, fb_tick: int, cmd: Command) -> None:
-        enable = int(bool(cmd.enable) and self.node_mode == MODE_RUN)
+        enable = int(bool(cmd.enable) and self.node_mode != MODE_INIT)   # SAFE may brake (enabled, duty 0)
         if self._pack_dc is not None:          # duties saturated at the DBC's [-1, 1] by the packer
             d = cmd.duty
             duty = d.tolist() if isinstance(d, np.ndarray) else d

@@ -102,6 +102,11 @@ def test_faults_over_the_bus_reach_the_firmware_and_the_watchdogs(fault_runs):
     assert not m["fell"]
     fw = np.load(out / "run" / "pc104.npz")
     assert int(fw["mode"][-1]) == 1                          # RUN again at the end
+    safe_ticks = fw["tick"][fw["mode"] == 2]                 # what the plant applied meanwhile: brake
+    plant = np.load(out / "run" / "plant.npz")
+    applied = np.isin(plant["tick"], safe_ticks + 1)         # a command of tick k acts from k + 1
+    assert applied.sum() == len(safe_ticks) > 0
+    assert np.all(plant["dc_duty"][applied] == 0) and np.all(plant["dc_enable"][applied])
 
 
 @pytest.mark.slow
