@@ -516,11 +516,12 @@ class PlantNode:
 
     # --- write -----------------------------------------------------------------------------------
 
-    def _send(self, frame: can.Message | None) -> None:
+    def _send(self, frame: can.Message) -> None:
         if self.faults is not None:
-            frame = self.faults.outgoing(frame, self._k_out)
-            if frame is None:
+            faulted = self.faults.outgoing(frame, self._k_out)
+            if faulted is None:
                 return
+            frame = faulted
         try:
             self.bus.send(frame)
             self.frames_out += 1

@@ -97,11 +97,9 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"{out} exists and is not empty; choose another --out")
     plant_argv: list[str] = []
     if args.faults:
-        from plant.faults import fault_plan
-        from plant.node import CONSUMED
-        from bus.codec import Codec
+        from plant.node import NodeOptions
         try:
-            fault_plan(args.faults, Codec(), CONSUMED, args.mode == "lockstep")
+            NodeOptions(mode=args.mode, faults=tuple(args.faults))   # a bad spec: one line before anything starts
         except ValueError as exc:
             raise UserError(str(exc)) from None
         for spec in args.faults:
