@@ -7,6 +7,9 @@ same way every time. A fault names a DBC message and a window of simulated time:
 
     drop:MESSAGE@T0-T1      the plant does not send MESSAGE (a frame it sends) for ticks in [T0, T1) s
     corrupt:MESSAGE@T0-T1   it sends MESSAGE one byte short: a malformed frame for every receiver
+    freeze:MESSAGE@T0-T1    it sends MESSAGE on time with a fresh Tick but the other signals as they
+                            were at T0: a sensor board stuck on one reading, which no staleness
+                            check sees
     lose:MESSAGE@T0-T1      it discards MESSAGE (a frame it receives) as if the wire had lost it
 
 Ticks are plant ticks (the feedback of tick k and the commands stamped k); T1 is exclusive, so
@@ -23,7 +26,7 @@ from dataclasses import dataclass
 
 import can
 
-KINDS = ("drop", "corrupt", "lose")
+KINDS = ("drop", "corrupt", "freeze", "lose")
 _SPEC = re.compile(r"^(?P<kind>[a-z]+):(?P<msg>[A-Za-z0-9_]+)@(?P<t0>[0-9.eE+-]+)-(?P<t1>[0-9.eE+-]+)$")
 _FORM = "KIND:MESSAGE@T0-T1 (e.g. drop:EncoderFeedback@2-2.02, times in simulated seconds)"
 
@@ -70,9 +73,13 @@ def parse_fault(text: str, sent: dict[str, int], received: dict[str, int], dt_s:
 class FaultPlan:
     """The faults of one run, looked up per frame; counts what each one did."""
 
-    def __init__(self, faults: list[Fault]) -> None:
+    def __init__(self, faults: list[Fault], codec=None) -> None:
         self.faults = list(faults)
         self.hits = [0] * len(self.faults)
+        self.codec = codec                  # freeze re-encodes the held values with the fresh Tick
+        self._held: dict[int, dict[str, float]] = {}      # fault index -> the values frozen at T0
+        if codec is None and any(f.kind == "freeze" for f in self.faults):
+            raise ValueError("a freeze fault needs the codec of the plant's DBC")
         self._out: dict[int, list[int]] = {}
         self._in: dict[int, list[int]] = {}
         for i, f in enumerate(self.faults):
@@ -89,11 +96,21 @@ class FaultPlan:
                 self.hits[i] += 1
                 if f.kind == "drop":
                     return None
+                if f.kind == "freeze":
+                    return self._frozen(i, frame)
                 data = bytes(frame.data[:-1])           # one byte short: no receiver can decode it
                 return can.Message(arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended_id,
                                    is_fd=frame.is_fd, bitrate_switch=frame.bitrate_switch, data=data,
                                    dlc=len(data), check=False)
         return frame
+
+    def _frozen(self, i: int, frame: can.Message) -> can.Message:
+        decoded = self.codec.decode(frame)
+        if decoded is None:
+            return frame
+        name, values = decoded
+        held = self._held.setdefault(i, dict(values))
+        return self.codec.encode(name, {**held, "Tick": values["Tick"]})
 
     def loses(self, frame_id: int, stamp: int) -> bool:
         """Whether a received frame stamped `stamp` (the tick it answers) is lost to a fault."""
@@ -126,4 +143,4 @@ def fault_plan(specs: list[str] | tuple[str, ...], codec, consumed: tuple[str, .
         if lockstep and f.message == "SimTick":
             raise ValueError(f"fault {f.spec!r}: SimTick is the lockstep clock, without it the nodes cannot "
                              "answer the tick at all; fault it with --mode realtime, or fault a feedback frame")
-    return FaultPlan(faults)
+    return FaultPlan(faults, codec)

@@ -123,3 +123,17 @@ def test_run_plots_find_the_fault_windows_in_the_plant_summary(tmp_path):
     plan = FaultPlan([parse_fault("drop:EncoderFeedback@0.3-0.32", SENT, RECEIVED)])
     (tmp_path / "plant_summary.json").write_text(json.dumps({"faults": plan.summary()}))
     assert _fault_windows(tmp_path) == [("drop:EncoderFeedback@0.3-0.32", 0.3, 0.32)]
+
+
+def test_freeze_sends_on_time_with_a_fresh_tick_and_the_values_held_from_the_window_start():
+    codec = Codec()
+    plan = fault_plan(["freeze:ImuFeedback@0.01-0.012"], codec, CONSUMED, lockstep=True)
+    def imu(k: int, gz: float):
+        return codec.encode("ImuFeedback", {"Tick": k, "GyroX": 0.0, "GyroY": 0.0, "GyroZ": gz,
+                                            "AccX": 0.0, "AccY": 0.0, "AccZ": 9.81})
+    sent = [codec.decode(plan.outgoing(imu(k, 0.1 * k), k))[1] for k in (9, 10, 11, 12)]
+    assert [v["Tick"] for v in sent] == [9, 10, 11, 12]                   # never stale by its stamp
+    assert [round(v["GyroZ"], 3) for v in sent] == [0.9, 1.0, 1.0, 1.2]   # held at tick 10's reading
+    assert plan.summary()[0]["frames"] == 2
+    with pytest.raises(ValueError, match="needs the codec"):
+        FaultPlan([parse_fault("freeze:EncoderFeedback@1-2", SENT, RECEIVED)])
