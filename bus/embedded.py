@@ -241,6 +241,23 @@ def _entries_match(entries: tuple[tuple[int, int, int], ...], arb_id: int, ext: 
     return False
 
 
+def _exact_sets(entries: tuple[tuple[int, int, int], ...] | None) -> dict[int, tuple[int, frozenset[int]]] | None:
+    """{kind (1 standard, 2 extended): (mask, ids)} when all the filters for a kind share one mask,
+    so that a frame passes iff ``arbitration_id & mask in ids`` (_entries_match in one lookup);
+    None when they do not or there are no filters. A kind no filter names passes nothing."""
+    if entries is None:
+        return None
+    sets: dict[int, tuple[int, set[int]]] = {}
+    for can_id, mask, kinds in entries:
+        for kind in (1, 2):
+            if kinds & kind:
+                have = sets.setdefault(kind, (mask, set()))
+                if have[0] != mask:
+                    return None
+                have[1].add(can_id)
+    return {k: (m, frozenset(ids)) for k, (m, ids) in sets.items()}
+
+
 def _read_board(board: mmap.mmap) -> tuple[bytes, tuple[tuple[int, int, int], ...] | None]:
     """(sequence bytes, entries) of a peer's filter board; a torn or odd board: accept all."""
     for _ in range(8):
@@ -365,6 +382,7 @@ class EmbeddedBus(can.BusABC):
         self._board: mmap.mmap | None = None
         self._filter_at_sender = bool(filter_at_sender) and filter_at_sender not in ("0", "false", "False")
         self._own_accept: tuple[tuple[int, int, int], ...] | None = None
+        self._accept_sets: dict[int, tuple[int, frozenset[int]]] | None = None   # see _exact_sets
         self._skipped_gone = 0
         door = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         for attempt in range(5):  # the channel dir can be rmdir'ed by a leaving peer in between
@@ -442,6 +460,7 @@ class EmbeddedBus(can.BusABC):
         """
         entries = _compile_filters(filters)
         self._own_accept = entries
+        self._accept_sets = _exact_sets(entries)
         board = self._board
         if board is None:
             return
@@ -774,10 +793,29 @@ class EmbeddedBus(can.BusABC):
 
     # ---------------------------------------------------------------- receive
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        """Next frame (or None after ``timeout`` s); BusABC's generic loop only when filters are set."""
+        """Next frame (or None after ``timeout`` s) that passes the filters.
+
+        Filters of one mask per frame kind (ID lists, as a node's acceptance filters are) are
+        checked with one set lookup a frame, the same answers as BusABC._matches_filters in
+        ~1 us instead of 3-4; other filters go through BusABC's generic loop."""
         if self._filters is None:
             return self._recv_frame(timeout)
-        return super().recv(timeout)
+        sets = self._accept_sets
+        if sets is None:
+            return super().recv(timeout)
+        end = None if timeout is None else time.monotonic() + timeout
+        left = timeout
+        while True:      # BusABC.recv's loop: the time left shrinks with every frame that fails
+            msg = self._recv_frame(left)
+            if msg is None:
+                return None
+            kind = sets.get(2 if msg.is_extended_id else 1)
+            if kind is not None and (msg.arbitration_id & kind[0]) in kind[1]:
+                return msg
+            if end is not None:
+                left = end - time.monotonic()
+                if left <= 0:
+                    return None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         return self._recv_frame(timeout), False

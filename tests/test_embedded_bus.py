@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import can
 import pytest
 
-from bus.embedded import EmbeddedBus, EmbeddedBusError, _compile_filters, _entries_match, runtime_dir
+from bus.embedded import EmbeddedBus, EmbeddedBusError, _compile_filters, _entries_match, _exact_sets, runtime_dir
 
 CTX = mp.get_context("spawn")
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -341,6 +341,56 @@ def test_filters_published_to_senders_match_python_can_exactly(cfg):
                 checked += 1
                 mismatches += mine != ref._matches_filters(msg)
     assert checked == 20000 and mismatches == 0
+
+
+def _id_list_filters(rng) -> list[dict]:
+    """Acceptance-filter lists: exact IDs, one mask per kind (what the receive fast path takes)."""
+    ext = rng.random() < 0.3
+    top = 0x1FFFFFFF if ext else 0x7FF
+    return [{"can_id": rng.randrange(top + 1), "can_mask": top, "extended": ext} for _ in range(rng.randrange(1, 12))]
+
+
+def test_receive_side_set_lookup_answers_as_python_can(cfg):
+    """recv()'s one-lookup check (_exact_sets) == BusABC._matches_filters, where it applies."""
+    import random
+    rng = random.Random(4321)
+    with can.Bus(**cfg) as ref:
+        used = checked = 0
+        for i in range(600):
+            filters = _id_list_filters(rng) if i % 2 else _random_filters(rng)
+            ref.set_filters(filters)
+            sets = _exact_sets(_compile_filters(filters))
+            if sets is None:
+                continue
+            used += 1
+            for _ in range(40):
+                msg = _random_frame(rng)
+                if rng.random() < 0.3 and filters:                # a frame some filter names
+                    f = rng.choice(filters)
+                    msg = can.Message(arbitration_id=f["can_id"] & 0x1FFFFFFF if f.get("extended") else
+                                      f["can_id"] & 0x7FF, is_extended_id=bool(f.get("extended")), data=b"f")
+                kind = sets.get(2 if msg.is_extended_id else 1)
+                mine = kind is not None and (msg.arbitration_id & kind[0]) in kind[1]
+                checked += 1
+                assert mine == ref._matches_filters(msg), (filters, msg)
+    assert used >= 300 and checked >= 12000
+
+
+def test_receiver_filtering_alone_takes_the_fast_path_and_passes_what_python_can_passes(cfg, peers):
+    import random
+    rng = random.Random(7)
+    filt = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in (0x10, 0x30, 0x40, 0x50, 0x200)]
+    frames = [can.Message(arbitration_id=rng.choice([0x10, 0x20, 0x30, 0x40, 0x50, 0x100, 0x200, 0x400]),
+                          is_extended_id=False, data=b"x") for _ in range(300)]
+    frames += [can.Message(arbitration_id=0x30, is_extended_id=True, data=b"e")]   # same ID, other kind
+    with can.Bus(can_filters=filt, filter_at_sender=False, **cfg) as bus:
+        assert bus._accept_sets is not None
+        child = peers(cfg)
+        _wait_embedded(bus, child)
+        child.send(frames)
+        want = [m.arbitration_id for m in frames if _matches(filt, m)]
+        got = [m.arbitration_id for m in recv_n(bus, len(want), timeout=3)]
+        assert got == want and bus.recv(timeout=0.2) is None
 
 
 def _filtered_send_and_check(sender: EmbeddedBus, receivers: dict, frames: list[can.Message]) -> None:
