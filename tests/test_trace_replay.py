@@ -43,7 +43,7 @@ def test_plan_sends_the_nodes_inputs_in_order_and_waits_where_it_answered():
     assert kinds == [("send", "SimTick"), ("send", "EncoderFeedback"), ("wait", ("DcMotorCmd", 0)),
                      ("send", "SimTick"), ("send", "EncoderFeedback"), ("wait", ("DcMotorCmd", 1)),
                      ("send", "SimTick")]               # no ground truth: the PC104 does not receive it
-    assert plan.ticks == 3 and plan.stops and plan.order == [("DcMotorCmd", 0), ("DcMotorCmd", 1)]
+    assert plan.ticks == 2 and plan.stops and plan.order == [("DcMotorCmd", 0), ("DcMotorCmd", 1)]
 
 
 def test_compare_finds_the_first_departure_and_what_never_came():

@@ -38,7 +38,7 @@ class ReplayPlan:
     steps: list[tuple[str, Any]] = field(default_factory=list)   # ("send", Message) | ("wait", key)
     recorded: dict[tuple[str, int], dict[str, float]] = field(default_factory=dict)
     order: list[tuple[str, int]] = field(default_factory=list)   # recorded keys in trace order
-    ticks: int = 0
+    ticks: int = 0                                       # plant ticks the recording holds
     stops: bool = False                                  # the recording ends with a stopping SimTick
 
 
@@ -57,8 +57,9 @@ def build_plan(frames: Iterable[can.Message], codec, node: str) -> ReplayPlan:
         msg = codec.message(name)
         if name == "SimTick":
             started = True
-            plan.ticks += 1
             plan.stops = int(values.get("Mode", 0)) == MODE_STOPPING
+            if not plan.stops:
+                plan.ticks = max(plan.ticks, int(values["Tick"]) + 1)
         if not started:
             continue
         if node in (msg.senders or ()):
