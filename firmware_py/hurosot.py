@@ -164,8 +164,8 @@ class HuroSotController:
         self._calib: list[np.ndarray] = []
         self.calibrated = False
         self.upper = self.plan.upper_q[0].copy()
-        self._resuming = False                 # SAFE mode ended: the next update starts a bumpless return
-        self._resume: tuple[int, list[float]] | None = None   # (tick, leg angles) where it started
+        # after SAFE mode: () until the next update, then (tick, leg angles) where the return began
+        self._resume: tuple[int, list[float]] | tuple[()] | None = None
         self.run_tick0: int | None = None
         # ZMP reaction of the compensation's own swing, per rad/s^2 of theta (x, y): the COM of
         # the swung part accelerates by l_u theta_ddot, which moves the ZMP by -(m_u/M) z l_u theta_ddot / g
@@ -243,7 +243,7 @@ class HuroSotController:
             tau_ff = plan.tau_ff[i].tolist()
             if phase == "ramp":
                 tau_ff = [t * ramp_a for t in tau_ff]
-        if self._resuming or self._resume is not None:
+        if self._resume is not None:
             q_des = self._bumpless(s, q_des)
         duty = self.pid.update_list(q_des, s.leg_q.tolist(), tau_ff)
         meas = (zx, zy)                    # nan, nan when not valid
@@ -264,8 +264,7 @@ class HuroSotController:
         """After SAFE mode: the joint targets start where the legs are and reach the plan's in
         RESUME_S (raised cosine), so the PIDs take over without the kick of the error the legs
         gathered while the motors braked."""
-        if self._resuming:
-            self._resuming = False
+        if not self._resume:
             self._resume = (s.tick, s.leg_q.tolist())
         t0, q0 = self._resume
         a = (s.tick - t0) * 1e-3 / RESUME_S
@@ -280,6 +279,5 @@ class HuroSotController:
         the back-EMF damps the legs, and the robot sinks slowly instead of folding as with open
         bridges), the upper body holds, and the return to RUN is bumpless."""
         self.pid.forget_rate()
-        self._resuming = True
-        self._resume = None
+        self._resume = ()
         return Command(duty=np.zeros(len(LEG_JOINTS)), upper_targets=self.upper, enable=True)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import can
 
 KINDS = ("drop", "corrupt", "freeze", "lose")
+TICK_S = 1e-3       # the plant tick the windows are counted in
 _SPEC = re.compile(r"^(?P<kind>[a-z]+):(?P<msg>[A-Za-z0-9_]+)@(?P<t0>[0-9.eE+-]+)-(?P<t1>[0-9.eE+-]+)$")
 _FORM = "KIND:MESSAGE@T0-T1 (e.g. drop:EncoderFeedback@2-2.02, times in simulated seconds)"
 
@@ -41,10 +42,10 @@ class Fault:
 
     @property
     def spec(self) -> str:
-        return f"{self.kind}:{self.message}@{self.start_tick / 1000:g}-{self.end_tick / 1000:g}"
+        return f"{self.kind}:{self.message}@{self.start_tick * TICK_S:g}-{self.end_tick * TICK_S:g}"
 
 
-def parse_fault(text: str, sent: dict[str, int], received: dict[str, int], dt_s: float = 1e-3) -> Fault:
+def parse_fault(text: str, sent: dict[str, int], received: dict[str, int]) -> Fault:
     """One fault from its spec; `sent` / `received` map the plant's DBC messages to frame IDs.
 
     Raises ValueError with one line saying what is wrong and what would do."""
@@ -64,9 +65,9 @@ def parse_fault(text: str, sent: dict[str, int], received: dict[str, int], dt_s:
         raise ValueError(f"fault {text!r}: the window is not two numbers; write {_FORM}") from None
     if not (math.isfinite(t0) and math.isfinite(t1)) or t0 < 0 or t1 <= t0:
         raise ValueError(f"fault {text!r}: the window needs 0 <= T0 < T1 (simulated seconds)")
-    start, end = int(math.ceil(t0 / dt_s - 1e-9)), int(math.ceil(t1 / dt_s - 1e-9))
+    start, end = int(math.ceil(t0 / TICK_S - 1e-9)), int(math.ceil(t1 / TICK_S - 1e-9))
     if end <= start:
-        raise ValueError(f"fault {text!r}: the window holds no {dt_s * 1e3:g} ms tick; make it longer")
+        raise ValueError(f"fault {text!r}: the window holds no {TICK_S * 1e3:g} ms tick; make it longer")
     return Fault(kind, msg, pool[msg], start, end)
 
 
@@ -85,24 +86,29 @@ class FaultPlan:
         for i, f in enumerate(self.faults):
             (self._in if f.kind == "lose" else self._out).setdefault(f.frame_id, []).append(i)
 
-    def outgoing(self, frame: can.Message, tick: int) -> can.Message | None:
-        """The frame to send at plant tick `tick`: as it is, None (dropped), or garbled."""
-        idx = self._out.get(frame.arbitration_id)
-        if idx is None:
-            return frame
-        for i in idx:
+    def _acting(self, idx: list[int] | None, tick: int) -> int | None:
+        """The first of the faults `idx` whose window holds `tick` (counted as a hit), else None."""
+        for i in idx or ():
             f = self.faults[i]
             if f.start_tick <= tick < f.end_tick:
                 self.hits[i] += 1
-                if f.kind == "drop":
-                    return None
-                if f.kind == "freeze":
-                    return self._frozen(i, frame)
-                data = bytes(frame.data[:-1])           # one byte short: no receiver can decode it
-                return can.Message(arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended_id,
-                                   is_fd=frame.is_fd, bitrate_switch=frame.bitrate_switch, data=data,
-                                   dlc=len(data), check=False)
-        return frame
+                return i
+        return None
+
+    def outgoing(self, frame: can.Message, tick: int) -> can.Message | None:
+        """The frame to send at plant tick `tick`: as it is, None (dropped), or garbled."""
+        i = self._acting(self._out.get(frame.arbitration_id), tick)
+        if i is None:
+            return frame
+        kind = self.faults[i].kind
+        if kind == "drop":
+            return None
+        if kind == "freeze":
+            return self._frozen(i, frame)
+        data = bytes(frame.data[:-1])           # one byte short: no receiver can decode it
+        return can.Message(arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended_id,
+                           is_fd=frame.is_fd, bitrate_switch=frame.bitrate_switch, data=data,
+                           dlc=len(data), check=False)
 
     def _frozen(self, i: int, frame: can.Message) -> can.Message:
         decoded = self.codec.decode(frame)
@@ -114,23 +120,15 @@ class FaultPlan:
 
     def loses(self, frame_id: int, stamp: int) -> bool:
         """Whether a received frame stamped `stamp` (the tick it answers) is lost to a fault."""
-        idx = self._in.get(frame_id)
-        if idx is None:
-            return False
-        for i in idx:
-            f = self.faults[i]
-            if f.start_tick <= stamp < f.end_tick:
-                self.hits[i] += 1
-                return True
-        return False
+        return self._acting(self._in.get(frame_id), stamp) is not None
 
     def summary(self) -> list[dict[str, object]]:
-        return [{"fault": f.spec, "frames": n, "start_s": f.start_tick / 1000, "end_s": f.end_tick / 1000}
+        return [{"fault": f.spec, "frames": n, "start_s": f.start_tick * TICK_S, "end_s": f.end_tick * TICK_S}
                 for f, n in zip(self.faults, self.hits)]
 
 
-def fault_plan(specs: list[str] | tuple[str, ...], codec, consumed: tuple[str, ...], lockstep: bool,
-               dt_s: float = 1e-3) -> FaultPlan | None:
+def fault_plan(specs: list[str] | tuple[str, ...], codec, consumed: tuple[str, ...],
+               lockstep: bool) -> FaultPlan | None:
     """The FaultPlan for a run's fault specs (None for none); ValueError names the first bad one.
 
     `consumed`: the messages the plant takes (the ones a 'lose' fault can name)."""
@@ -138,7 +136,7 @@ def fault_plan(specs: list[str] | tuple[str, ...], codec, consumed: tuple[str, .
         return None
     sent = {m.name: m.frame_id for m in codec.db.messages if "PLANT" in (m.senders or ())}
     received = {n: codec.message(n).frame_id for n in consumed}
-    faults = [parse_fault(s, sent, received, dt_s) for s in specs]
+    faults = [parse_fault(s, sent, received) for s in specs]
     for f in faults:
         if lockstep and f.message == "SimTick":
             raise ValueError(f"fault {f.spec!r}: SimTick is the lockstep clock, without it the nodes cannot "

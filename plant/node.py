@@ -133,7 +133,8 @@ class NodeOptions:
             self.truth_every = 1 if self.mode == "lockstep" else STATUS_EVERY
         if self.truth_every < 1:
             raise ValueError("truth_every must be >= 1 tick")
-        fault_plan(self.faults, Codec(), CONSUMED, self.mode == "lockstep")   # a bad spec: one line now
+        if self.faults:   # a bad spec: one line now, before anything is built
+            fault_plan(self.faults, Codec(), CONSUMED, self.mode == "lockstep")
 
 
 class _Writer:

@@ -320,11 +320,11 @@ def _replay(args: argparse.Namespace) -> int:
             spec = BusSpec(interface="hurohil", channel=channel)
             argv = node_command(run_dir, node, channel, extra)
             proc = start_node(argv, Path(tmp.name) / "node.log")
-        bus = open_bus(spec, can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False}
-                                          for i in node_ids(codec, node)])
+        ids = node_ids(codec, node)
+        bus = open_bus(spec, can_filters=[{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
         try:
             alive = (lambda: proc.poll() is None) if proc is not None else (lambda: True)
-            if not wait_for_node(bus, set(node_ids(codec, node)), args.startup_timeout, alive):
+            if not wait_for_node(bus, set(ids), args.startup_timeout, alive):
                 tail = (Path(tmp.name) / "node.log").read_text().strip()[-1500:] if start else ""
                 why = "exited" if not alive() else f"sent nothing within {args.startup_timeout:g} s"
                 raise UserError(f"the {args.node} {why} on {spec.describe()}"

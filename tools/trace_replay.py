@@ -17,6 +17,7 @@ change to the plant moved the physics, and from which tick.
 """
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import time
@@ -207,7 +208,6 @@ def replay(plan: ReplayPlan, bus: can.BusABC, codec, *, answer_timeout_s: float 
 
 def node_command(run_dir: Path, node: str, channel: str, extra: list[str]) -> list[str]:
     """The node's command line from a run's command.json, moved onto `channel` (embedded bus)."""
-    import json
     key = {"PC104": "firmware_pc104", "ATMEGA": "firmware_atmega", "PLANT": "plant"}[node]
     argv = list(json.loads((run_dir / "command.json").read_text())[key])
     for flag in ("--log", "--summary-dir", "--summary-json", "--interface", "--channel", "--bitrate",
