@@ -2,7 +2,6 @@
 own processes over the embedded bus, judged from metrics.json and the recorded trace."""
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -13,21 +12,8 @@ import pytest
 pytestmark = pytest.mark.slow
 
 
-def _run(out: Path, *args: str, timeout: float = 600) -> dict:
-    cmd = [sys.executable, "-m", "tools.cli", "run", "tilt-board", "--out", str(out), "--no-progress", *args]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return json.loads((out / "metrics.json").read_text())
-
-
-@pytest.fixture(scope="module")
-def compensated(tmp_path_factory) -> tuple[Path, dict]:
-    out = tmp_path_factory.mktemp("tilt") / "run"
-    return out, _run(out)
-
-
-def test_compensation_holds_the_zmp_within_2mm_after_the_tilt(compensated):
-    _, m = compensated
+def test_compensation_holds_the_zmp_within_2mm_after_the_tilt(tilt_board_run):
+    _, m = tilt_board_run
     assert m["scenario"] == "tilt-board" and m["compensation"] and m["mode"] == "lockstep"
     assert m["fell"] is False
     assert m["zmp_x_err_rms_mm"] <= 2.0
@@ -38,15 +24,15 @@ def test_compensation_holds_the_zmp_within_2mm_after_the_tilt(compensated):
     assert steal is None or 0.0 <= steal <= 100.0
 
 
-def test_without_compensation_the_error_is_five_times_larger_or_it_falls(compensated, tmp_path):
-    _, comp = compensated
-    base = _run(tmp_path / "base", "--no-compensation")
+def test_without_compensation_the_error_is_five_times_larger_or_it_falls(tilt_board_run, hurohil_run, tmp_path):
+    _, comp = tilt_board_run
+    base = hurohil_run(tmp_path / "base", "tilt-board", "--no-compensation")
     assert base["compensation"] is False
     assert base["fell"] or base["zmp_x_err_rms_mm"] >= 5 * comp["zmp_x_err_rms_mm"]
 
 
-def test_the_trace_is_readable_and_stamped_in_simulated_time(compensated):
-    out, m = compensated
+def test_the_trace_is_readable_and_stamped_in_simulated_time(tilt_board_run):
+    out, m = tilt_board_run
     trace = out / "trace.blf"
     ticks = []
     n = 0
@@ -63,16 +49,16 @@ def test_the_trace_is_readable_and_stamped_in_simulated_time(compensated):
         assert (out / png).stat().st_size > 10_000
 
 
-def test_trace_check_passes_on_the_lockstep_trace(compensated):
-    out, _ = compensated
+def test_trace_check_passes_on_the_lockstep_trace(tilt_board_run):
+    out, _ = tilt_board_run
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "trace", "check", str(out / "trace.blf"),
                            "--dbc", "dbc/hsrv.dbc"], capture_output=True, text=True, timeout=300,
                           cwd=Path(__file__).resolve().parents[1])
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
 
 
-def test_trace_check_names_the_message_and_time_of_frames_removed_from_the_run_trace(compensated, tmp_path):
-    out, _ = compensated
+def test_trace_check_names_the_message_and_time_of_frames_removed_from_the_run_trace(tilt_board_run, hurohil_run, tmp_path):
+    out, _ = tilt_board_run
     cut = tmp_path / "cut.blf"
     removed_at = None
     with can.LogReader(str(out / "trace.blf")) as reader, can.Logger(str(cut)) as writer:
@@ -88,11 +74,11 @@ def test_trace_check_names_the_message_and_time_of_frames_removed_from_the_run_t
     assert lines and "t=3.00" in lines[0], proc.stdout[-2000:]
 
 
-def test_a_realtime_run_reports_misses_per_message_polls_idle_cpus_and_stamps_send_times(tmp_path):
+def test_a_realtime_run_reports_misses_per_message_polls_idle_cpus_and_stamps_send_times(hurohil_run, tmp_path):
     """The wall-clock run (shortened to 2 s): misses counted per message against the periods due,
     idle polling on by default and gone afterwards, and a trace in send-time order."""
     out = tmp_path / "rt"
-    m = _run(out, "--mode", "realtime", "--duration", "2", "--no-plots")
+    m = hurohil_run(out, "tilt-board", "--mode", "realtime", "--duration", "2", "--no-plots")
     assert m["mode"] == "realtime" and m["idle_poll"] is True and m["fell"] is False
     assert m["deadline_periods"] == {"DcMotorCmd": 2000, "ServoPulse": 100}
     for msg in ("DcMotorCmd", "ServoPulse"):
@@ -121,12 +107,12 @@ def test_the_realtime_summary_explains_misses_only_when_there_are_many():
     assert realtime_note({**base, "mode": "lockstep", "deadline_misses": {"DcMotorCmd": 250}}) is None
 
 
-def test_param_overrides_the_scenarios_plant_parameters_and_its_judging_window(tmp_path):
+def test_param_overrides_the_scenarios_plant_parameters_and_its_judging_window(hurohil_run, tmp_path):
     """`--param angle_deg=3 --param start_s=0.5`: the board tilts 3 deg from 0.5 s, and the ZMP
     error is judged from the end of that tilt (plus the settling second), not the default's."""
     import numpy as np
     out = tmp_path / "run"
-    m = _run(out, "--param", "angle_deg=3", "--param", "start_s=0.5", "--duration", "3", "--no-plots")
+    m = hurohil_run(out, "tilt-board", "--param", "angle_deg=3", "--param", "start_s=0.5", "--duration", "3", "--no-plots")
     assert m["plant_params"] == {"angle_deg": 3, "start_s": 0.5, "rate_deg_s": 2.5}
     board = np.load(out / "plant.npz")["board_angle"]
     assert abs(np.degrees(np.abs(board).max()) - 3.0) < 0.05

@@ -7,6 +7,8 @@ plot    signals against time, one axis per unit; --zmp for the ZMP view of a hur
 check   one line per violation and exit 1 (cycle time, counters, decoding), else exit 0.
 replay  a recorded run's inputs into a firmware node again; exit 1 if its answers differ
         (tools.trace_replay).
+diff    two recordings compared frame for frame, signal by signal; exit 1 if they differ
+        (tools.trace_diff).
 
 Reading is python-can's (tools.trace_io), decoding cantools' through bus.codec; the statistics
 and their definitions live in tools.trace_stats.
@@ -280,18 +282,24 @@ def _check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _trace_of(arg: str) -> Path:
+    """A trace file, or the trace of a `hurohil run` folder."""
+    path = Path(arg)
+    if not path.is_dir():
+        return path
+    traces = sorted(p for p in path.iterdir() if p.name.startswith("trace."))
+    if not traces:
+        raise UserError(f"{path}: no trace.blf or trace.asc in this folder; give a run folder or a trace file")
+    return traces[0]
+
+
 def _replay(args: argparse.Namespace) -> int:
     import tempfile
     import uuid
     from tools.trace_replay import build_plan, node_command, node_ids, replay, start_node, wait_for_node
     node = args.node.upper()
-    path = Path(args.run)
-    run_dir = path if path.is_dir() else path.parent
-    if path.is_dir():
-        traces = sorted(p for p in path.iterdir() if p.name.startswith("trace."))
-        if not traces:
-            raise UserError(f"{path}: no trace.blf or trace.asc in this folder; give a run folder or a trace file")
-        path = traces[0]
+    run_dir = Path(args.run) if Path(args.run).is_dir() else Path(args.run).parent
+    path = _trace_of(args.run)
     start = not args.no_start
     if start and not (run_dir / "command.json").exists():
         raise UserError(f"{run_dir}: no command.json to start the {args.node} from; give a `hurohil run` folder, "
@@ -366,9 +374,53 @@ def _replay(args: argparse.Namespace) -> int:
     return 0 if same else 1
 
 
+def _diff(args: argparse.Namespace) -> int:
+    from tools.trace_diff import KEEP_DEPARTURES, diff
+    paths = [_trace_of(a) for a in (args.a, args.b)]
+    db = _db(args.dbc, default_hsrv=True)
+    codec = Codec(db)
+    for name in args.ignore or []:
+        msg, _, sig = name.partition(".")
+        try:
+            m = db.get_message_by_name(msg)
+        except KeyError:
+            raise UserError(f"--ignore {name}: no message {msg!r} in the DBC") from None
+        if sig and sig not in {s.name for s in m.signals}:
+            raise UserError(f"--ignore {name}: {msg} has no signal {sig!r}")
+    sources = [TraceSource(p) for p in paths]
+    starts = [_start(src, db, args.start_at) for src in sources]
+    res = diff(starts[0][0], starts[1][0], codec, ignore=args.ignore or [], stamps=args.stamps)
+    for src in sources:
+        if src.stop_line():
+            print(f"trace diff: {src.stop_line()}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"a": str(paths[0]), "b": str(paths[1]), "stamps": args.stamps,
+                          "start": [_start_dict(info) for _it, info in starts], **res.as_dict()}))
+        return 0 if res.same else 1
+    print(f"trace diff: {paths[0]} ({res.frames_a} frames) against {paths[1]} ({res.frames_b})"
+          + (", time stamps too" if args.stamps else ""))
+    for name, (n, ok) in res.per_message.items():
+        print(f"  {name:<16} {ok:>7} of {n:>7} identical")
+    for label, keys in (("only in A", res.only_a), ("only in B", res.only_b)):
+        if keys:
+            name, tick, _n = keys[0]
+            print(f"  {len(keys)} frames {label}, the first {name}" + (f" of tick {tick}" if tick >= 0 else ""))
+    if res.raw_only_a or res.raw_only_b:
+        print(f"  frames the DBC does not decode: {res.raw_only_a} only in A, {res.raw_only_b} only in B")
+    for d in res.departures[:args.max_lines]:
+        print(f"  tick {d.tick}: {d.message}.{d.signal} A {d.recorded!r}, B {d.replayed!r}")
+    if res.differing > min(args.max_lines, KEEP_DEPARTURES):
+        print(f"  ... {res.differing} frames differ in all")
+    if res.max_abs_diff:
+        worst = sorted(res.max_abs_diff.items(), key=lambda kv: -kv[1])[:5]
+        print("  largest differences: " + ", ".join(f"{k} {v:.4g}" for k, v in worst))
+    print("  the same frames, signal for signal" if res.same else "  the recordings differ")
+    return 0 if res.same else 1
+
+
 # ---- parser ---------------------------------------------------------------------------------
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("trace", help="inspect CAN logs: stats, decode, plot, check",
+    p = subparsers.add_parser("trace", help="inspect CAN logs: stats, decode, plot, check, replay, diff",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="trace_command", metavar="ACTION")
 
@@ -429,6 +481,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--max-lines", type=int, help="print at most this many violation lines (all are counted)")
     c.add_argument("--full-decode", action="store_true", help="decode every frame with cantools (slower)")
     c.set_defaults(func=_pipe_safe(_check))
+
+    df = sub.add_parser("diff", help="two recordings compared frame for frame, signal by signal; exit 1 if they differ",
+                        description=__import__("tools.trace_diff", fromlist=["x"]).__doc__,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    df.add_argument("a", help="log file, or a `hurohil run` folder (its trace)")
+    df.add_argument("b", help="the other one")
+    df.add_argument("--dbc", help=DBC_HELP + " (default: hsrv)")
+    df.add_argument("--stamps", action="store_true",
+                    help="also compare time stamps (to 1 us): lockstep traces are stamped in simulated time")
+    df.add_argument("--ignore", action="append", metavar="MSG[.SIG]",
+                    help="a message or one signal not to compare (repeatable)")
+    df.add_argument("--start-at", default="auto", metavar="MSG",
+                    help="compare from the first frame of this message on; 'auto' (default): SimTick when the DBC "
+                    "has it, 'none': from the first frame")
+    df.add_argument("--max-lines", type=int, default=5, help="departures to print (default 5; all are counted)")
+    df.add_argument("--json", action="store_true", help="print one JSON object")
+    df.set_defaults(func=_pipe_safe(_diff))
 
     r = sub.add_parser("replay", help="a recorded run's inputs into a firmware node again; exit 1 if its answers differ",
                        description=__import__("tools.trace_replay", fromlist=["x"]).__doc__,

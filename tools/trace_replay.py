@@ -111,34 +111,41 @@ def _differs(a: Any, b: Any) -> bool:
     return a != b
 
 
+def frame_departure(name: str, tick: int, want: dict[str, float], have: dict[str, float],
+                    max_abs_diff: dict[str, float], ignore: set[tuple[str, str]] = frozenset()) -> Departure | None:
+    """The first signal of one frame that differs (None: the frame is identical); the largest
+    |difference| per "Message.Signal" goes into max_abs_diff. Wall-clock signals are skipped."""
+    first: Departure | None = None
+    for sig, w in want.items():
+        if (name, sig) in WALL_CLOCK_SIGNALS or (name, sig) in ignore:
+            continue
+        h = have.get(sig)
+        if not _differs(w, h):
+            continue
+        if first is None:
+            first = Departure(tick, name, sig, w, h)
+        try:
+            d = abs(float(h) - float(w))
+        except (TypeError, ValueError):
+            d = math.inf
+        k = f"{name}.{sig}"
+        max_abs_diff[k] = max(max_abs_diff.get(k, 0.0), d)
+    return first
+
+
 def compare(plan: ReplayPlan, replayed: dict[tuple[str, int], dict[str, float]]) -> ReplayResult:
     """The node's answers against the recorded ones, frame by frame in trace order."""
     res = ReplayResult()
     for key in plan.order:
         name, tick = key
         counts = res.per_message.setdefault(name, [0, 0])
+        counts[0] += 1
         got = replayed.get(key)
         if got is None:
             res.missing.append(key)
-            counts[0] += 1
             continue
         res.compared += 1
-        counts[0] += 1
-        first: Departure | None = None
-        for sig, want in plan.recorded[key].items():
-            if (name, sig) in WALL_CLOCK_SIGNALS:
-                continue
-            have = got.get(sig)
-            if not _differs(want, have):
-                continue
-            if first is None:
-                first = Departure(tick, name, sig, want, have)
-            try:
-                d = abs(float(have) - float(want))
-            except (TypeError, ValueError):
-                d = math.inf
-            k = f"{name}.{sig}"
-            res.max_abs_diff[k] = max(res.max_abs_diff.get(k, 0.0), d)
+        first = frame_departure(name, tick, plan.recorded[key], got, res.max_abs_diff)
         if first is None:
             res.identical += 1
             counts[1] += 1
