@@ -1,5 +1,5 @@
 """Lockstep determinism of the whole stack (issue 3): plant, PC104 and Atmega processes over the
-embedded bus give the same feedback tick for tick, also when a node's process is stopped for a
+embedded bus give the same feedback tick for tick, and the same trace frame for frame, also when a node's process is stopped for a
 while in the middle of the run (a loaded or stalled host), which must only cost wall time.
 
 The narrow race that broke this on a loaded machine (the PC104 stopped between SimTick and its
@@ -109,3 +109,13 @@ def test_the_whole_stack_gives_the_same_feedback_tick_for_tick_even_when_a_node_
         same = (a[k] == b[k]) | (np.isnan(a[k]) & np.isnan(b[k])) if a[k].dtype.kind == "f" else a[k] == b[k]
         rows = np.flatnonzero(~np.all(same.reshape(len(same), -1), axis=1))
         assert rows.size == 0, f"{k} differs from tick {int(a['tick'][rows[0]])} on"
+    # and so does everything that crossed the bus, stamped in simulated time (trace diff)
+    from bus.codec import Codec
+    from tools.trace_diff import diff
+    from tools.trace_io import TraceSource, start_at
+    codec = Codec()
+    tick = codec.message("SimTick")
+    frames = [start_at(TraceSource(run / "trace.blf"), tick.frame_id, False, tick.name)[0]
+              for run in (tmp_path / "a", tmp_path / "b")]
+    res = diff(*frames, codec, stamps=True)
+    assert res.same and res.compared > 20_000, res.as_dict()
