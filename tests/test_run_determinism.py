@@ -1,6 +1,7 @@
 """Lockstep determinism of the whole stack (issue 3): plant, PC104 and Atmega processes over the
-embedded bus give the same feedback tick for tick, and the same trace frame for frame, also when a node's process is stopped for a
-while in the middle of the run (a loaded or stalled host), which must only cost wall time.
+embedded bus give the same feedback tick for tick, and the same trace frame for frame, also when a
+node's process is stopped for a while in the middle of the run (a loaded or stalled host), which
+must only cost wall time.
 
 The narrow race that broke this on a loaded machine (the PC104 stopped between SimTick and its
 feedback frames, then judging the feedback lost although it was queued) is rarely hit by stops

@@ -57,7 +57,8 @@ def test_a_changed_signal_is_found_at_its_tick_with_its_size():
     res = diff(a, b, CODEC)
     assert not res.same and res.differing == 1
     d = res.departures[0]
-    assert (d.tick, d.message, d.signal, d.replayed) == (42, "DcMotorCmd", "DutyLKneePitch", pytest.approx(0.5, abs=1e-3))
+    assert (d.tick, d.message, d.signal) == (42, "DcMotorCmd", "DutyLKneePitch")
+    assert d.replayed == pytest.approx(0.5, abs=1e-3)
     assert res.max_abs_diff["DcMotorCmd.DutyLKneePitch"] == pytest.approx(abs(0.5 - d.recorded), abs=1e-3)
     assert res.per_message["DcMotorCmd"][0] - res.per_message["DcMotorCmd"][1] == 1
 
