@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
           "   (start-up included)")
     if budget:
         need = res["cpus"] * 1e3 / TARGET_STACK_RTF
-        print(f"  stack CPU per simulated ms, each process's loop: "
+        print("  stack CPU per simulated ms, each process's loop: "
               + ", ".join(f"{p} {v:.0f}" for p, v in budget.items())
               + f" = {sum(budget.values()):.0f} us, {res['stack_cpu_share_of_machine']:.0%} of {res['cpus']} CPUs "
               f"at this speed ({TARGET_STACK_RTF:g}x leaves {need:.0f} us for all of them)")

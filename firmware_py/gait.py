@@ -174,7 +174,6 @@ def _feet_and_phase(p: GaitParams, t: np.ndarray, foot_y: float, steps):
     phase[t >= t_end + p.shift_s] = PHASE_DONE if p.n_steps else PHASE_STAND
     for (ts, sw, x0, x1, _sup, _xs) in steps:
         a, b = ts + p.rise_s, ts + p.rise_s + p.swing_s
-        m = 0.5 * (a + b)
         after = t >= a
         feet[sw][after, 0] = x1
         inside = (t >= a) & (t <= b)
@@ -368,7 +367,6 @@ def plan_walk(model: RobotModel, params: GaitParams = GaitParams(), arm_swing: b
     px = _com_x(p, t, steps, com_off[0], gamma) - com_off[0]
     py = _pelvis_y(p, t, steps, sway, edge)
     pelvis = np.stack([px, py, np.full(t.size, p.hip_height_m)], axis=1)
-    com_goal = pelvis + com_off
 
     upper = np.broadcast_to(model.standing_upper_q, (t.size, len(UPPER_JOINTS)))
     masses = model.body_masses

@@ -250,7 +250,7 @@ class IfpcController:
         first-order step through the base motion the support leg makes, x += J_b P (q_meas -
         q_ref)_S, so the arms take up the legs' tracking error (~1 mm at the hands, 18 s run).
         """
-        m, p = self.model, self.p
+        p = self.p
         jh = st.hand_jac
         ja = jh[:, self._arm_iv]                  # block diagonal: left arm | right arm
         pos = (np.concatenate([st.hands["left"], st.hands["right"]])
@@ -279,7 +279,7 @@ class IfpcController:
         """
         if self.motion is None:
             raise RuntimeError("IfpcController.update() before reset()")
-        p, m = self.p, self.model
+        p = self.p
         h = p.dt if dt is None else dt
         if "upper_ddq" in measured:
             uq = np.asarray(measured["upper_q"], float)

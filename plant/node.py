@@ -49,7 +49,7 @@ import numpy as np
 from bus.clock import PeriodicScheduler, RealtimeResult, disable_realtime, enable_realtime
 from bus.codec import Codec
 from plant.rate_monitor import (DC_SAFE_MODES, DC_TRIP_PERIODS, SERVO_SAFE_MODES, SERVO_TRIP_PERIODS,
-                                DcWatchdog, RateMonitor, ServoWatchdog, dc_monitor, saturate16,
+                                DcWatchdog, ServoWatchdog, dc_monitor, saturate16,
                                 servo_monitor)
 from plant.faults import fault_plan
 from plant.ground_truth import FLAT_BASE_POS, FLAT_BASE_RPY, FLAT_BOARD, FLAT_FELL, FLAT_YAW, FLAT_ZMP

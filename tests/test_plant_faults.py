@@ -8,8 +8,6 @@ run is the same frame for frame when repeated, as every lockstep run is.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import can
@@ -69,23 +67,14 @@ def test_plan_drops_garbles_and_loses_only_inside_its_windows():
     assert [f["frames"] for f in plan.summary()] == [2, 1, 2]
 
 
-def _run(out: Path, *faults: str) -> dict:
-    argv = [sys.executable, "-m", "tools.cli", "run", "stand", "--duration", "1.2", "--out", str(out),
-            "--no-plots", "--no-progress"]
-    for f in faults:
-        argv += ["--fault", f]
-    proc = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return json.loads((out / "metrics.json").read_text())
-
-
 FAULTS = ("drop:EncoderFeedback@0.3-0.32", "lose:DcMotorCmd@0.6-0.61", "corrupt:FsrFeedback@0.9-0.901")
 
 
 @pytest.fixture(scope="module")
-def fault_runs(tmp_path_factory) -> tuple[Path, dict, Path, dict]:
+def fault_runs(tmp_path_factory, hurohil_run) -> tuple[Path, dict, Path, dict]:
     a, b = tmp_path_factory.mktemp("fault_a"), tmp_path_factory.mktemp("fault_b")
-    return a, _run(a / "run", *FAULTS), b, _run(b / "run", *FAULTS)
+    flags = ["--duration", "1.2", "--no-plots", *(arg for f in FAULTS for arg in ("--fault", f))]
+    return a, hurohil_run(a / "run", "stand", *flags), b, hurohil_run(b / "run", "stand", *flags)
 
 
 @pytest.mark.slow

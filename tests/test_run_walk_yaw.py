@@ -1,25 +1,14 @@
 """seed 000 sections 2.2 and 4.2 (Figs. 4-5) and the walk, end to end over the embedded bus."""
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
 pytestmark = pytest.mark.slow
 
 
-def _run(scenario: str, out: Path, *args: str) -> dict:
-    cmd = [sys.executable, "-m", "tools.cli", "run", scenario, "--out", str(out), "--no-progress", "--no-plots", *args]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return json.loads((out / "metrics.json").read_text())
-
-
-def test_walk_takes_20_steps_without_falling(tmp_path):
-    m = _run("walk", tmp_path / "walk")
+def test_walk_takes_20_steps_without_falling(hurohil_run, tmp_path):
+    m = hurohil_run(tmp_path / "walk", "walk", "--no-plots", timeout=1200)
     assert m["compensation"] and m["arm_swing"]
     assert m["fell"] is False
     assert m["steps"] == 20
@@ -28,9 +17,10 @@ def test_walk_takes_20_steps_without_falling(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def yaw_runs(tmp_path_factory):
+def yaw_runs(tmp_path_factory, hurohil_run):
     base = tmp_path_factory.mktemp("yaw")
-    return _run("yaw", base / "swing"), _run("yaw", base / "noswing", "--no-arm-swing")
+    return (hurohil_run(base / "swing", "yaw", "--no-plots"),
+            hurohil_run(base / "noswing", "yaw", "--no-plots", "--no-arm-swing"))
 
 
 def test_planned_yaw_moment_with_arm_swing_is_at_most_a_fifth_of_without(yaw_runs):
