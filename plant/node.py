@@ -96,6 +96,29 @@ class Hardware(Protocol):
     def close(self) -> None: ...
 
 
+class LockstepPace:
+    """Holds a lockstep plant to at most one tick per `period_s` of wall time, as ArduPilot SITL's
+    --speedup does: to watch the GUI at 1x, or to let a slow node keep up without time-outs. It
+    only delays ticks, so the frames are those of an unpaced run (tests/test_run_determinism.py).
+    Behind by more than REANCHOR_S (a stall, a slow node): it starts counting again from there
+    instead of catching up in a burst."""
+
+    REANCHOR_S = 0.05
+
+    def __init__(self, period_s: float, stop: threading.Event) -> None:
+        self.period_ns = int(period_s * 1e9)
+        self.stop = stop
+        self.next_ns: int | None = None
+
+    def wait(self) -> None:
+        now = time.monotonic_ns()
+        if self.next_ns is None or now - self.next_ns > self.REANCHOR_S * 1e9:
+            self.next_ns = now
+        elif self.next_ns > now:
+            self.stop.wait((self.next_ns - now) / 1e9)
+        self.next_ns += self.period_ns
+
+
 @dataclass
 class NodeOptions:
     """How the node runs; the CLI (tools/cmd_plant.py) fills it from flags."""
@@ -116,6 +139,8 @@ class NodeOptions:
     truth_every: int | None = None                # ticks between logged ground truths (None: 1 in
                                                   # lockstep, 10 in real time; see GroundTruthLog)
     faults: tuple[str, ...] = ()                  # plant.faults specs, e.g. "drop:EncoderFeedback@2-2.02"
+    speed: float | None = None                    # lockstep: at most this many times real time (None: as
+                                                  # fast as the nodes answer); the frames do not change
 
     def __post_init__(self) -> None:
         if self.mode not in ("lockstep", "realtime"):
@@ -129,6 +154,11 @@ class NodeOptions:
             raise ValueError(f"servo safe state must be one of {SERVO_SAFE_MODES}, not {self.servo_safe!r}")
         if self.lockstep_timeout_s <= 0 or self.startup_timeout_s <= 0:
             raise ValueError("timeouts must be > 0 s")
+        if self.speed is not None:
+            if self.mode != "lockstep":
+                raise ValueError("speed paces lockstep runs; a real-time plant runs at 1x by definition")
+            if not self.speed > 0:
+                raise ValueError(f"speed must be > 0 (times real time), got {self.speed}")
         if self.truth_every is None:
             self.truth_every = 1 if self.mode == "lockstep" else STATUS_EVERY
         if self.truth_every < 1:
@@ -695,6 +725,7 @@ class PlantNode:
 
     def _run_lockstep(self, k: int) -> int:
         self._lockstep_fifo()
+        pace = None if self.opt.speed is None else LockstepPace(self.hw.DT / self.opt.speed, self._stop)
         while True:
             if k >= 1:
                 waited = self._wait_lockstep(k)
@@ -704,6 +735,8 @@ class PlantNode:
                     self._lockstep_fifo()
             if self._done(k) and k > self._k0:
                 return k
+            if pace is not None and k > self._k0:
+                pace.wait()
             t0 = time.monotonic_ns()
             self._iteration(k)
             self.timing.tick_ns.append(time.monotonic_ns() - t0)

@@ -408,6 +408,13 @@ def merge_fixed_links(urdf_text: str, mass_scale: float = 1.0,
     return ET.tostring(root, encoding="unicode"), frames, masses
 
 
+
+def gui_unavailable() -> str | None:
+    """Why PyBullet's window cannot open here (None: it may): checked before anything starts."""
+    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        return "the PyBullet GUI needs a display (DISPLAY is not set); run without --gui"
+    return None
+
 class World:
     """One PyBullet client holding the floor and one HSR-V."""
 
@@ -425,8 +432,8 @@ class World:
         docstring)."""
         self.hw = hw
         self.dt = dt
-        if gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
-            raise ValueError("the PyBullet GUI needs a display (DISPLAY is not set); run without --gui")
+        if gui and (why := gui_unavailable()):
+            raise ValueError(why)
         self.cid = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.cid < 0:
             raise ValueError("PyBullet could not connect (the GUI needs a display; try without --gui)")

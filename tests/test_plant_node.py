@@ -593,3 +593,27 @@ def test_sigint_stops_cleanly_with_log_and_summary(channel: str, tmp_path: Path)
     assert s["stopped_by"] == "SIGINT" and s["ticks"] > 0
     with np.load(tmp_path / "log.npz") as z:
         assert len(z["tick"]) == s["ticks"] and np.array_equal(z["tick"], np.arange(s["ticks"]))
+
+
+def test_lockstep_pace_spaces_ticks_and_does_not_catch_up_after_a_stall():
+    import threading
+    import time as _time
+    from plant.node import LockstepPace
+    pace = LockstepPace(0.01, threading.Event())
+    t0 = _time.monotonic()
+    for _ in range(5):
+        pace.wait()
+    assert _time.monotonic() - t0 >= 0.04 - 1e-3        # 5 ticks: 4 periods after the first
+    _time.sleep(0.2)                                     # a stall, far beyond REANCHOR_S
+    t1 = _time.monotonic()
+    for _ in range(3):
+        pace.wait()
+    assert _time.monotonic() - t1 >= 0.02 - 1e-3        # spaced again, no burst of 20 ticks
+
+
+def test_speed_is_for_lockstep_and_positive():
+    from plant.node import NodeOptions
+    with pytest.raises(ValueError, match="lockstep"):
+        NodeOptions(mode="realtime", speed=1.0)
+    with pytest.raises(ValueError, match="> 0"):
+        NodeOptions(speed=0.0)

@@ -120,3 +120,17 @@ def test_the_whole_stack_gives_the_same_feedback_tick_for_tick_even_when_a_node_
               for run in (tmp_path / "a", tmp_path / "b")]
     res = diff(*frames, codec, stamps=True)
     assert res.same and res.compared > 20_000, res.as_dict()
+
+
+def test_a_paced_run_takes_its_time_and_gives_the_same_trace(hurohil_run, tmp_path: Path) -> None:
+    """`--speed 0.5`: the plant holds lockstep to half real time (ArduPilot SITL's --speedup), and
+    the trace is the unpaced run's frame for frame and stamp for stamp: change the speed-up, get
+    the same flight."""
+    fast = hurohil_run(tmp_path / "fast", "stand", "--duration", "1", "--no-plots")
+    slow = hurohil_run(tmp_path / "slow", "stand", "--duration", "1", "--no-plots", "--speed", "0.5")
+    assert slow["speed_limit"] == 0.5 and fast["speed_limit"] is None
+    assert 0.4 <= slow["realtime_factor"] <= 0.51
+    diff = subprocess.run([sys.executable, "-m", "tools.cli", "trace", "diff", str(tmp_path / "fast"),
+                           str(tmp_path / "slow"), "--stamps", "--json"], capture_output=True, text=True, timeout=120)
+    assert diff.returncode == 0, diff.stdout[-2000:] + diff.stderr[-2000:]
+    assert json.loads(diff.stdout)["compared"] > 5000

@@ -42,7 +42,7 @@ def _await(text: str) -> tuple[str, ...]:
     return names
 
 
-def _positive(text: str) -> float:
+def positive(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
@@ -63,17 +63,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--param", dest="params", action="append", type=scenario_param, default=[], metavar="KEY=VALUE",
                    help="scenario parameter (repeatable), e.g. --param angle_deg=5 --param start_s=2 "
                         "(tilt-board) or --param force_n=8,0,0 --param time_s=1 (push)")
-    p.add_argument("--duration", type=_positive, metavar="S", help="sim seconds to run (default: until Ctrl-C)")
+    p.add_argument("--duration", type=positive, metavar="S", help="sim seconds to run (default: until Ctrl-C)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random part of the plant")
-    p.add_argument("--mass-scale", type=_positive, default=1.0, help="link mass perturbation factor")
-    p.add_argument("--friction", type=_positive, default=None, help="ground friction coefficient")
-    p.add_argument("--fsr-gain", type=_positive, default=1.0, help="FSR sensitivity perturbation factor")
+    p.add_argument("--mass-scale", type=positive, default=1.0, help="link mass perturbation factor")
+    p.add_argument("--friction", type=positive, default=None, help="ground friction coefficient")
+    p.add_argument("--fsr-gain", type=positive, default=1.0, help="FSR sensitivity perturbation factor")
     p.add_argument("--gui", action="store_true", help="open PyBullet's window (headless by default)")
+    p.add_argument("--speed", type=positive, default=None, metavar="X",
+                   help="lockstep: at most X times real time (e.g. 1 with --gui; default: as fast as the "
+                        "nodes answer); the frames are the same at any speed")
     p.add_argument("--await", dest="await_nodes", type=_await, default=("pc104", "atmega"), metavar="NODES",
                    help="lockstep: nodes to wait for each tick: pc104,atmega (default), pc104, atmega or none")
-    p.add_argument("--lockstep-timeout", type=_positive, default=0.5, metavar="S",
+    p.add_argument("--lockstep-timeout", type=positive, default=0.5, metavar="S",
                    help="lockstep: wall seconds to wait for a node before counting it missing and absent")
-    p.add_argument("--startup-timeout", type=_positive, default=10.0, metavar="S",
+    p.add_argument("--startup-timeout", type=positive, default=10.0, metavar="S",
                    help="lockstep: wall seconds to wait for the first answers to tick 0")
     p.add_argument("--dc-safe", choices=("brake", "coast"), default="brake",
                    help="DC motor state when the watchdog trips (3 ms without DcMotorCmd)")
@@ -120,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
             lockstep_timeout_s=args.lockstep_timeout, startup_timeout_s=args.startup_timeout,
             dc_safe=args.dc_safe, servo_safe=args.servo_safe, log_path=args.log,
             realtime_priority=args.rt_priority, stop_when_fallen_s=args.stop_when_fallen,
-            truth_every=args.truth_every, faults=tuple(args.faults))
+            truth_every=args.truth_every, faults=tuple(args.faults), speed=args.speed)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     for path in (args.log, args.summary_json):

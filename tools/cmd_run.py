@@ -18,7 +18,7 @@ from typing import Any
 from bus.spec import add_bus_arguments, spec_from_args
 from tools.cli import UserError
 from tools.cmd_firmware import FEEDFORWARDS, bus_argv
-from tools.cmd_plant import scenario_param
+from tools.cmd_plant import positive, scenario_param
 from tools.run_scenarios import SCENARIOS, get_scenario
 
 PROCESS_LOCAL_INTERFACES = ("virtual",)   # python-can buses that reach no other process
@@ -51,11 +51,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--param", dest="params", action="append", type=scenario_param, default=[], metavar="KEY=VALUE",
                    help="plant scenario parameter over the scenario's own (repeatable), e.g. tilt-board "
                         "--param angle_deg=8, push --param force_n=12,0,0 (see `hurohil plant --help`)")
-    p.add_argument("--mass-scale", type=float, default=None, help="plant perturbation: link mass factor")
-    p.add_argument("--friction", type=float, default=None, help="plant perturbation: ground friction")
-    p.add_argument("--fsr-gain", type=float, default=None, help="plant perturbation: FSR gain factor")
+    p.add_argument("--mass-scale", type=positive, default=None, help="plant perturbation: link mass factor")
+    p.add_argument("--friction", type=positive, default=None, help="plant perturbation: ground friction")
+    p.add_argument("--fsr-gain", type=positive, default=None, help="plant perturbation: FSR gain factor")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a new folder under ./runs/)")
+    p.add_argument("--speed", type=positive, default=None, metavar="X",
+                   help="lockstep: at most X times real time (e.g. --speed 1 --gui to watch; default: as fast "
+                        "as the nodes answer); the frames and the trace are the same at any speed")
+    p.add_argument("--gui", action="store_true", help="open PyBullet's window on the plant (needs a display)")
     p.add_argument("--trace-format", choices=("blf", "asc"), default="blf")
     p.add_argument("--no-plots", dest="plots", action="store_false")
     p.add_argument("--no-progress", dest="progress", action="store_false")
@@ -96,14 +100,21 @@ def main(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         raise UserError(f"{out} exists and is not empty; choose another --out")
     plant_argv: list[str] = []
-    if args.faults:
+    if args.faults or args.speed is not None:
         from plant.node import NodeOptions
-        try:
-            NodeOptions(mode=args.mode, faults=tuple(args.faults))   # a bad spec: one line before anything starts
+        try:   # a bad fault spec or speed: one line before anything starts
+            NodeOptions(mode=args.mode, faults=tuple(args.faults), speed=args.speed)
         except ValueError as exc:
             raise UserError(str(exc)) from None
         for spec in args.faults:
             plant_argv += ["--fault", spec]
+        if args.speed is not None:
+            plant_argv += ["--speed", f"{args.speed:g}"]
+    if args.gui:
+        from plant.world import gui_unavailable
+        if why := gui_unavailable():
+            raise UserError(why)
+        plant_argv.append("--gui")
     for flag, value in (("--mass-scale", args.mass_scale), ("--friction", args.friction),
                         ("--fsr-gain", args.fsr_gain)):
         if value is not None:
@@ -143,6 +154,7 @@ def main(args: argparse.Namespace) -> int:
     if sc.motion == "walk":
         metrics["feedforward"] = args.feedforward
     metrics["plant_params"] = dict(sc.plant_params)
+    metrics["speed_limit"] = args.speed
     metrics["host_steal_pct"] = steal
     metrics["idle_poll"] = opt.idle_poll
     metrics["interrupted"] = result.interrupted
@@ -154,9 +166,21 @@ def main(args: argparse.Namespace) -> int:
         plot_run(out)
     print_summary(metrics)
     bad = [n for n, rc in result.returncodes.items() if rc not in (0, None, -15)]
+    for name in bad:   # say why at once: the table above is then of a broken run
+        print(f"hurohil run: the {name} exited with code {result.returncodes[name]}: "
+              f"{last_line(out / (name + '.log'))}  (whole log: {out / (name + '.log')})", file=sys.stderr)
     if result.interrupted:
         return 130
     return 1 if bad else 0
+
+
+def last_line(path: Path) -> str:
+    """The last non-empty line of a log (what a failing process said last), or a placeholder."""
+    try:
+        lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return "(no log)"
+    return lines[-1] if lines else "(empty log)"
 
 
 def _jsonable(v: Any) -> Any:
