@@ -28,12 +28,12 @@ tick minus step 200 -> 161 us. The 3x target is out of reach of the node alone: 
 tick (PyBullet's step + World.read + the models) is ~350 us here since the rotor-momentum
 correction (World.read ~105 us), i.e. above 1 ms / 3 by itself.
 Physics tick, 2026-12-14 late afternoon (the rotor correction as one base torque plus joint
-torques, fresh link frames, one axis column per shared axis: plant/world.py's docstring), the
+torques, fresh link frames, one axis column per shared axis: plant/PHYSICS.md), the
 same tree with the old and the new world.py, 5 x 3000 ticks each, runs interleaved, thread CPU
 medians, quiet start (steal 0-11 %): tick 283 -> 272 us, World.step 143 -> 141, World.read
 80 -> 77. Under load earlier the same day: 357 -> 347 us. The 200 us target is not met:
 stepSimulation (~135 us) and the PyBullet queries and commands (~40) leave ~25 us for the
-models, which take ~95 in Python (world.py's docstring lists them).
+models, which take ~95 in Python (plant/PHYSICS.md lists them).
 """
 from __future__ import annotations
 

@@ -1,212 +1,16 @@
 """The PyBullet world: floor, the HSR-V multibody, torque-controlled joints, FSR pad sensors.
 
-Choices (DESIGN section 5):
+Choices (DESIGN section 5; each with its reasons and measurements in plant/PHYSICS.md):
 - DIRECT by default (GUI when asked), fixed 1 ms step, deterministic overlapping pairs, one
-  physics client per World so several plants can live in one process (tests).
-- URDF_USE_INERTIA_FROM_FILE: PyBullet would otherwise recompute inertias from the collision
-  boxes and the small links explode.
-- Torque control: the default velocity motors are disabled once (VELOCITY_CONTROL, force 0);
-  torques are sent every step (PyBullet applies a torque for one step).
-- Reflected rotor inertia (the stability fix). Back-EMF is a viscous damper of
-  b = N^2 eta Kt Ke / R ~ 1.1 N m s/rad at each leg joint, and the firmware's PD adds more;
-  applied explicitly at 1 ms it is stable only while b dt / I < ~2 for the lightest mode it acts
-  on. A real geared joint also carries the rotor, N^2 J_rotor = 4e-3 kg m^2 here, more than most
-  links; PyBullet has no joint armature, so the World adds it to the child link's principal
-  inertia about the joint axis (every joint axis is a principal axis of its child link: no
-  rotated frames in the URDF). That alone is not enough: with the feet on the floor and the upper
-  body behind a compliant waist servo, the light pelvis (~3e-4 kg m^2) between the six hip joints
-  is a mode the child-side inertia does not touch, and it diverged (period-2 oscillation of the
-  hip pitches against the waist) with ~0.6-1 N m s/rad of damping per hip pitch (measured). The
-  rotor's inertia acts on the RELATIVE motion of parent and child, so for the hip pitch and roll
-  joints (PARENT_SHARE_JOINTS) the parent link gets the same inertia too. Not for the hip yaws:
-  their share was 2 x 4e-3 kg m^2 of pelvis yaw inertia on a pelvis of 0.56e-3, a fictitious
-  whole-body yaw inertia (a real rotor's own momentum is N times smaller than N^2 J_rotor w) that
-  the ground must react: in the yaw scenario it made ~400 kg cm^2/s^2 of the 20 ms-averaged
-  ground yaw moment peak in both arms-swing runs (with 2119 -> 1712, without 3254 -> 3109: the
-  measured ratio 0.65 -> 0.55), and the pitch mode it was added for is unaffected (walk, yaw,
-  tilt-board and standing stable without it). Then the DC motor model with a
-  joint PD of up to 20 duty/rad and 0.5 duty s/rad (5.7 N m s/rad on top of the back-EMF) stands
-  still (pad force std < 0.01 N, measured); 40 duty/rad with 1 duty s/rad still chatters.
-  The approximation: link inertia turns with the link when OTHER joints move it (a real rotor
-  adds only J_rotor there), so the whole-body sway inertia is over-stated: 0.216 instead of
-  0.189 kg m^2 about the ankle axis in pitch (+14 %, computed in the standing pose). An exact joint-space armature would need the
-  mass matrix inside PyBullet's contact solve (or rotor links with gear constraints).
-  RC servos get their (smaller) reflected inertia the same way.
-- Rotor momentum correction (ROTOR_CORRECTION; the DC joints, those World gets a gear ratio
-  for). The armature inertia carries angular momentum a (w . u) u in the world (a = N^2 J_r, u
-  the joint axis, w the link's rate), N = ~200 times a real rotor's J_r N qd, and the ground
-  must react its rate: with the legs' roll the pitch-axis armature of the thighs, shanks and
-  ankles tips into z, and in the yaw scenario it was ~1550 kg cm^2/s^2 of the 20 ms-mean ground
-  yaw moment peak, with or without the arm swing (decomposed from the links' momentum rates:
-  in-process, seed 0), which eq. 3 does not have and no arm swing can cancel. So each armature
-  term's fictitious momentum k u, k = a (w . u) - J_r N qd, is computed at every read (from the
-  link states the read fetches anyway) and its rate dk/dt u is applied as an external torque on
-  the link's parent, the motor housing, where a real actuator gives back the torque that
-  accelerates its rotor: the joint still feels N^2 J_r (the stability fix above is intact), the
-  world no longer pays for it. Explicit, so it is a feedback loop: unfiltered, with the joints
-  free (coast) the coasting robot blew up within 0.2 s; a first-order low-pass of
-  ROTOR_FILTER_S = 5 ms keeps it stable (the coasting test falls as before) and lags the gait's
-  few-Hz content by ~5 ms. The gyroscopic part k du/dt is left out (it made the loop unstable
-  at speed; small at the gait's link rates). Servo armature is not corrected (8x smaller, the
-  arm pitch axes stay level). Measured: ground yaw moment 20 ms-mean peak, yaw scenario
-  in-process seed 0, without arm swing 3133 -> 2801, with (and the arms' lead, gait.plan_walk)
-  1885 -> 1228; floating free, the links' momentum less the armature's stays within 0.3x of
-  the armature's swing (tests/test_plant_world.py). Cost: +45-65 us a tick (10 more link
-  states, 16 terms, 11 external torques), physics tick thread CPU ~286 -> ~350 us here; the
-  11 external torques are now one base torque plus joint torques (the same generalized force,
-  plant/rotor.py; figures at the end).
-- Fixed links merged (the speed fix, issue 3). The 8 FSR pad spheres and the l_foot/r_foot plates
-  hang on fixed joints under the ankle-roll links; as separate links they were 10 of the 38
-  links of the multibody, and the cost of a step is mostly the contact constraint setup
-  (calcAccelerationDeltasMultiDof and fillConstraintJacobianMultiDof per contact row, each over
-  every link: perf, 8 pad contacts x 3 rows). merge_fixed_links() lumps every fixed-joint child
-  into its moving parent BEFORE loading (38 -> 28 links; the foot becomes one compound collision
-  shape of the plate box and the four pad spheres): stepSimulation 264 -> 196 us (thread CPU,
-  median of 3 x 3000 standing ticks, side by side, this machine). It is done here and not with
-  PyBullet's URDF_MERGE_FIXED_LINKS because that flag puts each merged link's mass at the link
-  ORIGIN, ignoring every <inertial><origin> (measured: merged foot COM 25.7 mm below the ankle
-  instead of 16.0 mm; bullet3 PR #4683 is open about it). Here masses, centres of mass and
-  inertia tensors combine by the parallel-axis theorem, so the rigid body is exactly the URDF's;
-  collision and visual shapes move over with their origins composed. The URDF on disk is
-  unchanged (Pinocchio lumps the same fixed joints itself).
-- FSR pads are now shapes, not links, so their joint force/torque sensors are gone: the normal
-  force on a pad is the contact force of its sphere (pb.getContactPoints: normal force, field 9,
-  and both friction forces) projected on the sole normal. PyBullet does not report which child
-  shape of a compound touched, so a contact point is given to a pad by position, in the foot's
-  link frame: the pad of its quadrant (pads at +-35 mm x, +-22 mm y of the sole centre, from
-  the URDF), and only if the point lies more than half a pad radius below the pad centres
-  (on a sphere's lower cap: true for a sole tilted up to 60 deg against the ground). Points of
-  the sole plate never qualify (its bottom face is 1 mm, a quarter radius, below the pad
-  centres; World checks that at load), as a real FSR does not see force that goes through the
-  plate's edge. The sole frame = ankle-roll link frame x the fixed
-  l_foot/r_foot joint transform read from the URDF by the merge. Against the old sensors:
-  the pads' own 2 g weight is no longer in the reading (it was the only bias, 0.02 N a pad).
-- Collision filter: every robot link is in one group masked against itself (ROBOT_GROUP), so
-  the broadphase never pairs two robot links (PyBullet already skipped those pairs in the
-  narrowphase: no self collision, so no change in physics): 196 -> 179 us.
-- What the two changes cost in fidelity (standing 5 s / tilt-board 5 deg / push 6 N, seed 0,
-  old -> new, the same PD): base pose after 5 s identical to 1 um; FSR-ADC ZMP vs true ZMP RMS
-  0.64 -> 0.62 mm, 0.88 -> 0.87 mm, 0.89 -> 0.90 mm; true pad-force sum vs m g, max deviation
-  standing 1.21 -> 0.96 % (the pad weight); true ZMP at the end of the tilt -14.56 -> -14.59 mm.
-- Where a physics tick went before the two levers below (thread CPU, medians, standing, machine
-  shared, load ~4): stepSimulation 147 us (perf --call-graph dwarf, shares of the step:
-  contact-row setup 46 % (friction rows 30, normal rows 16; calcAccelerationDeltasMultiDof
-  alone 33), collision detection 18 % (AABB updates 11), articulated-body forward dynamics 15 %,
-  solver iterations 9 %, sorting the 56 idle motor/limit constraints by island 4 %); PyBullet
-  queries 42 us (getJointStates 28 joints 17, getLinkStates torso + feet 9, getContactPoints
-  10, setJointMotorControlArray 7); the models in plain floats 65 us (duty 6, motor + servo
-  torques 14, pad forces 14, FSR chain 12, IMU 8, the read_* arrays 10). Total ~255 us.
-  After them (each call timed alone, 24 joints, load ~4): getJointStates 15, getLinkStates 9.5,
-  getContactPoints 10, setJointMotorControlArray 5.7, pad forces 13, FSR chain 10, motor torques
-  4.7, servo torques (12) 5.5, kinematic servos 2.5, duty 4.4, read_feedback 0.6 us.
-- Kinematic wrists and grippers (issue 3, a physics change taken for speed). LWristRoll,
-  LGripper, RWristRoll, RGripper (KINEMATIC_SERVOS: the four lightest servos, 30 g links at the
-  arm tips) are fixed joints in PyBullet, frozen at their standing-pose angle (freeze_joints)
-  and lumped into the forearm by the exact merge above; the RC servo model still runs for them
-  (one pulse latched per 20 ms slot, pulse -> target, deadband, speed limit: ServoBank.advance)
-  and gives their angle with no load, which is what q_list / ground truth upper_q report for
-  those four (kinematic_q, set by PlantHardware every tick). 28 -> 24 links and joints.
-  What is lost (computed with Pinocchio, measured with both variants side by side):
-  the COM shift their motion could cause, all four anywhere in their ranges: <= 0.21 mm of the
-  robot's COM (0.12 mm with both sides mirrored), so <= 0.21 mm of static ZMP; their load on
-  the servo (gravity sag of the gripper, ~0.003 rad at 2.3 N m/rad) and the servo's own
-  acceleration lag and overshoot (the dynamic wrist roll overshot a full-range step by
-  ~0.04 rad into its limit and lagged up to ~0.1 rad while moving); the reaction torque of
-  their motion on the body. In the old dynamic model that reaction was large only because of
-  the armature approximation: a full-range wrist-roll step (3 rad, both arms, every 0.5 s)
-  gave ground yaw moments up to 0.33 N m and true-ZMP excursions of 7.3 mm (1.7 mm kinematic;
-  8.9 mm max difference), as the 5e-4 kg m^2 reflected rotor inertia was carried by the 30 g
-  link at the joint rate. A real rotor's angular momentum is J_rotor N omega, N times smaller
-  than the N^2 J_rotor omega the model gave it, so the real reaction is about the links' own
-  inertia: 1-2e-5 kg m^2 about their axes x 400 rad/s^2 (the servo's stall acceleration),
-  <= 0.007 N m per servo, against m g x 5 cm = 2.2 N m of ankle support. None of the
-  controllers moves these four servos: in the ifpc-ellipse and tilt-board runs they hold their centre pulses (old
-  dynamic joints wandered by up to 0.015 rad under the arm motion, now within the deadband).
-  The hand point of the IFPC (the gripper joint origin, on the wrist-roll axis) does not depend
-  on either angle, and tools/run_metrics.py's hand error reads upper_q, i.e. the servo model's
-  angles for these four. Limp servos stop where they are (a real limp gripper would drop).
-- Arm links without collision shapes (ARM_COLLISION False; strip_collisions_below the shoulder
-  pitch joints: upper arms and forearms, the only arm links with shapes). The arms touch the
-  floor only after a fall, and fall detection does not need them (any other link touching, the
-  pelvis below 10 cm or tilted past 1 rad: test_coasting_motors_let_the_robot_fall).
-- The two levers side by side (benchmarks/plant_speed.py physics_tick, 3 x 5000 standing ticks
-  per variant, runs interleaved, thread CPU medians, machine shared, load ~4): tick / step us
-    before (git HEAD, read_encoders + read_fsr_adc + read_imu)   294 / 166
-    this code, both levers off (read_feedback)                   283 / 164
-    kinematic wrists and grippers only                           263 / 145   (-20 / -19)
-    arm collision shapes off only                                277 / 160   (-6 / -4)
-    both (the default)                                           263 / 143   (-20 / -20)
-  so the arms' shapes add only ~2 us once the wrists are frozen; -31 us (-11 %) against HEAD.
-  Still above the 200 us target on this loaded machine: what is left is listed at the end.
-- What they cost in fidelity (seed 0, the tests' PD, 6 s; both levers off -> on): FSR-ADC ZMP
-  vs true ZMP RMS standing 0.62 -> 0.61 mm, tilt-board 5 deg 0.80 -> 0.80 mm, push 6 N 0.77 ->
-  0.76 mm; true pad-force sum vs m g, max deviation standing 0.96 -> 1.08 %; true ZMP at the
-  end of the tilt -14.50 -> -14.42 mm; base position after 6 s within 8 um. Over the bus with
-  the firmware (tests/test_run_*.py runs): tilt-board FSR-vs-true ZMP RMS 0.665 -> 0.661 mm,
-  compensated ZMP error RMS x/y 0.72/0.63 -> 0.52/0.66 mm; ifpc-ellipse (10 s) hand error max
-  2.38 -> 2.35 mm (RMS 2.11 -> 2.11), GRF z RMS error 0.618 -> 0.611 N, ZMP margin 21.37 ->
-  21.37 mm. Falls are flagged at the same tick: a coast-and-limp collapse at 580 ms (before by
-  the forearms touching, now by the 1 rad tilt), 60 N side and back pushes at 730 / 710 ms.
-- Left for the 200 us target (each a physics change or out of this file): the contact rows of
-  the 8 pad spheres (3 rows each) are most of the step; the 24 joint-limit constraints and
-  zero-force motors are sorted every step (~4 %); the Python per tick is ~120 us of which
-  PyBullet's own query/command calls are ~40. (2026-12-14: see the end of this docstring.)
-- The rotor correction's reactions as joint torques (plant/rotor.py, issue 3, 2026-12-14): a
-  torque T on link L is T on the floating base plus u_j . T on each joint from the base to L, so
-  the 11 parent torques are one applyExternalTorque on the base and 10 joint torques added to
-  the motor torques World.step sends (apply_torques now only stores them). Checked from saved
-  states: one step gives the velocities of the 11-call version to 2e-16 rad/s (test). That
-  needed fresh link frames: PyBullet's cached frames (getLinkStates computeForwardKinematics=0)
-  are those from before the step's position update, one tick old (1e-3 rad here at 0.5 rad/s
-  joint rates; the rates it derives from them 1e-6-1e-5 off), and with them the joint-torque
-  form differed by 1e-4..1.5e-3 of the correction's one-step effect. So World.read asks for
-  computeForwardKinematics=1 (+1 us): the IMU, the pad/sole frames and the correction now see
-  the state after the step (before: the attitude one tick behind the rates). The per-read
-  arithmetic is compiled to straight-line code (plant/rotor.py; a plain loop was barely slower:
-  21 -> 20 us, the float operations are the cost) and takes one axis column for the links that
-  share it (the legs' parallel pitch axes, the hip roll axis in the hip yaw link: 16 -> 8
-  columns, 14-17 us). Measured side by side (benchmarks/plant_speed.py physics_tick, 5 x 3000
-  standing ticks per variant, runs interleaved, thread CPU medians, this tree with the old
-  world.py vs the new one): tick 283 -> 272 us, World.step 143 -> 141 (now with the torque
-  command, before with the 11 external torques), World.read 80 -> 77 (quiet start, steal 0-11 %).
-  Calls alone (thread CPU, 500 calls x 7): 11 x applyExternalTorque 10.4 us, the torque command
-  5.1 us, getLinkStates of 13 links 17.3 us (FK 0) / 18.2 us (FK 1), of 3 links 8.4 us.
-  Fidelity (seed 0, the tests' PD, 6 s; old -> new): FSR-ADC ZMP vs true ZMP RMS standing
-  0.590 -> 0.597 mm, tilt-board 5 deg 0.742 -> 0.742, push 6 N 0.733 -> 0.737; true pad-force
-  sum vs m g, max deviation standing 1.18 -> 0.84 %; mean true ZMP over the last 0.5 s of the
-  tilt (-14.44, 0.24) -> (-14.51, 0.21) mm; base position after 6 s within 1 um (all three).
-  Over the bus (`hurohil run yaw`, the firmware of 2026-12-14 with the swing-sole feedback,
-  arm swing / none, 20 ms-mean ground yaw moment peaks): seed 0 787/2598 = 0.303 -> 779/2614 =
-  0.298, seed 1 889/2772 = 0.321 -> 888/2775 = 0.320, seed 2 807/2480 = 0.326 -> 806/2476 =
-  0.325 (no fall; both trees at the same commit, only world.py differing).
-- Measured and NOT used (no gain here): enableConeFriction=0 (181 us), numSolverIterations 10
-  or 200 (175 / 172 us: the solver stops on its residual, the setup is the cost),
-  deterministicOverlappingPairs=0 (184 us), a box floor instead of the plane (183 us).
-  solverResidualThreshold=1e-4 gave 163 us but changes the contact solution: not used.
-  The 28 zero-force velocity motors PyBullet adds to every joint cost nothing (a motor with
-  zero max impulse makes no rows; with 1e-9 N m the step took 374 us).
-- Measured and NOT used, 2026-12-14 (stepSimulation thread CPU, interleaved blocks of 600
-  standing ticks x 6 per variant, same process; two copies of the default bracket the list and
-  differed by up to 15 us, the noise here): no joint limits (revolute -> continuous: the limit
-  rows are only made at a limit) 121 vs 122-138 us; collision shapes on the feet only 124 (the
-  other links filtered against the floor: 178 vs 161 in a noisier run); contactBreakingThreshold 0.0005
-  121; minimumSolverIslandSize 1: 124; jointFeedbackMode 131; constraintSolverType Dantzig
-  140 (+17), PGS 240 (+80): none beyond the noise. solverResidualThreshold 1e-5 (1e-6 / 1e-4:
-  -4 / -10 us) takes 150 -> 141 us but the contact solve is less converged: true pad-force sum
-  vs m g standing 0.84 -> 1.62 %, tilt-board 1.56 -> 5.73 % (the 5 % of the acceptance),
-  FSR ZMP vs true RMS standing 0.60 -> 0.83 mm, base 0.02-0.1 mm off after 6 s: not used.
-  Contacts: getContactPoints(robot, floor) 7.9 us, (robot) 8.1, per foot link 2 x 5.2: the
-  robot-floor query is already the narrowest. The legs' link states from the feet up the chain
-  instead of 10 more link states (quaternion steps and rate updates, plain floats): a
-  prototype cost 8.7 us for both legs against the 9.8 us of the 10 link states: not done.
-- Where a tick goes now (2026-12-14, thread CPU, each part timed inside the loop, quiet
-  machine, tick ~265-275 us untimed): stepSimulation ~135; PyBullet queries ~32 (getJointStates
-  10, getLinkStates 15, getContactPoints 7), the torque command and the base torque ~7; the
-  Python ~95: pad forces ~15 (with the two foot frames), rotor update ~14, FSR chain ~12, DC and
-  servo torques ~11, IMU ~5, the rest glue (lists, the torso frame, duty clipping). The 200 us
-  target is out of reach of this design: stepSimulation and the PyBullet calls alone are ~175
-  us, so the Python would have to fit in ~25; what would move it is the models and reads out of
-  the interpreter (a compiled extension) or a plant with fewer contact rows.
+  physics client per World; URDF_USE_INERTIA_FROM_FILE; torque control (default motors off).
+- Reflected rotor inertia added to the links about each joint axis (PyBullet has no armature),
+  with the fictitious momentum it brings removed by a rotor correction (plant/rotor.py).
+- Fixed links merged before loading, with exact lumping of masses, COMs and inertias (PyBullet's
+  URDF_MERGE_FIXED_LINKS ignores inertial origins); the FSR pads are spheres of the foot's
+  compound shape, their normal forces read from the contact points of each pad's quadrant.
+- Robot links never collide with each other (one collision group); wrists and grippers are
+  kinematic (their RC servo model gives their angles); arm links have no collision shapes.
+- What a tick costs and what was measured and not used: plant/PHYSICS.md.
 """
 from __future__ import annotations
 
@@ -228,12 +32,12 @@ DEFAULT_FRICTION = 0.8   # rubber pads on a board
 ROBOT_GROUP = 4                       # collision filter group of every robot link
 ROBOT_MASK = 0xFFFF & ~ROBOT_GROUP    # ... which pairs with everything but the robot itself
 # servos whose joints PyBullet does not simulate (fixed at the standing pose, lumped into the
-# forearm); their angle comes from the RC servo model alone: see the module docstring
+# forearm); their angle comes from the RC servo model alone: see plant/PHYSICS.md
 KINEMATIC_SERVOS = ("LWristRoll", "LGripper", "RWristRoll", "RGripper")
 ARM_ROOTS = ("LShoulderPitch", "RShoulderPitch")   # the links below these: no collision shapes
 ARM_COLLISION = False
-ROTOR_CORRECTION = True               # remove the armature's fictitious momentum (module docstring)
-ROTOR_FILTER_S = 0.005                # time constant of the correction's low-pass (module docstring)
+ROTOR_CORRECTION = True               # remove the armature's fictitious momentum (plant/PHYSICS.md)
+ROTOR_FILTER_S = 0.005                # time constant of the correction's low-pass (plant/PHYSICS.md)
 
 
 # ---- URDF: freeze kinematic joints, strip arm collisions ------------------------------------
@@ -579,7 +383,7 @@ class World:
     def _armature_links(self, armature: dict[str, float]):
         """Where the reflected rotor inertia of each simulated joint sits: (link, joint name, joint
         index, armature kg m^2, own) for the child link (own) and, for PARENT_SHARE_JOINTS, the
-        parent link too (the pelvis side's share: see the module docstring)."""
+        parent link too (the pelvis side's share: see plant/PHYSICS.md)."""
         for jname, j_arm in armature.items():
             if jname in self.kinematic:
                 continue                       # frozen: no joint, no rotor moving against it
@@ -589,7 +393,7 @@ class World:
                 yield self.parent_link[j], jname, j, float(j_arm), False
 
     def _set_inertia(self, armature: dict[str, float]) -> None:
-        """Add the reflected rotor inertia (see the module docstring); masses are in the URDF."""
+        """Add the reflected rotor inertia (see plant/PHYSICS.md); masses are in the URDF."""
         c = self.cid
         arm_by_link: dict[int, np.ndarray] = {}
         for li, _name, j, j_arm, _own in self._armature_links(armature):
@@ -768,7 +572,7 @@ class World:
 
     def pad_forces(self, contacts, foot_states) -> list[float]:
         """Normal force (N) on each FSR pad (DBC order) from robot contact points (pb.getContactPoints
-        tuples) and the two foot link states (pb.getLinkState tuples): see the module docstring."""
+        tuples) and the two foot link states (pb.getLinkState tuples): see plant/PHYSICS.md."""
         forces = [0.0] * len(self.pad_names)
         if not contacts:
             return forces
