@@ -22,6 +22,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
 
 COMMANDS = [
     "tools.cmd_run",
+    "tools.cmd_sweep",
     "tools.cmd_plant",
     "tools.cmd_firmware",
     "tools.cmd_busload",

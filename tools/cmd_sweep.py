@@ -1,0 +1,259 @@
+"""`hurohil sweep SCENARIO`: one experiment over a grid of plant parameters, seeds and run flags.
+
+Why: robustness is a curve, not a point. How far can the board tilt before the robot falls, how
+much does the ZMP error grow with a 10 % heavier robot, does a result hold for other builds of
+the plant (seeds)? Each point is a whole `hurohil run` (its own folder: trace, metrics.json, logs),
+run one after the other (each already uses both CPUs), and the sweep writes one table of them.
+
+Axes, crossed with each other:
+  --param KEY=VALUE   a plant scenario parameter; a key given more than once is swept over its values
+  --seed N            the plant build (repeatable, or a comma list)
+  --variant='FLAGS'   extra `hurohil run` flags for a variant, as one string after `=` (repeatable),
+                      e.g. --variant= --variant='--no-compensation' --variant='--mass-scale 1.1'
+Writes DIR/sweep.json (every point's axes, exit code and metrics.json) and DIR/sweep.csv (one row a
+point, the table's columns), prints the table. Ctrl-C stops the point that runs (its trace stays
+readable) and keeps what is done. Exit 0 when every point ran, 1 when one failed.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import io
+import itertools
+import json
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tools.cli import UserError
+from tools.cmd_plant import scenario_param
+from tools.cmd_run import last_line
+from tools.run_scenarios import get_scenario
+
+# headline metrics, in this order, where a scenario has them (--metric chooses others)
+DEFAULT_METRICS = ("fell", "zmp_x_err_rms_mm", "zmp_y_err_rms_mm", "zmp_fsr_vs_truth_rms_mm",
+                   "yaw_moment_peak_ma20ms_kgcm2s2", "steps", "heading_drift_deg", "hand_err_after_1s_mm",
+                   "zmp_margin_min_mm", "realtime_factor")
+
+
+@dataclass(frozen=True)
+class Point:
+    params: tuple[tuple[str, Any], ...]   # the swept scenario parameters (with the fixed ones)
+    seed: int
+    variant: str                          # extra run flags, as given
+
+    def name(self, index: int) -> str:
+        """Folder name: the index, then what varies (kept short and file-system safe)."""
+        bits = [f"{k}={_short(v)}" for k, v in self.params] + [f"seed={self.seed}"]
+        if self.variant:
+            bits.append(self.variant.replace("--", "").replace(" ", "_"))
+        safe = "".join(c if c.isalnum() or c in "=._,-" else "_" for c in "-".join(bits))
+        return f"p{index:03d}-{safe}"[:120]
+
+
+def _short(v: Any) -> str:
+    return ",".join(f"{x:g}" for x in v) if isinstance(v, list) else f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def _seeds(values: list[str]) -> list[int]:
+    out = []
+    for v in values:
+        for s in v.split(","):
+            try:
+                out.append(int(s))
+            except ValueError:
+                raise UserError(f"--seed {v!r}: seeds are whole numbers, e.g. --seed 0,1,2") from None
+    return out
+
+
+def grid(params: list[tuple[str, Any]], seeds: list[int], variants: list[str]) -> list[Point]:
+    """Every combination of the swept values (a key's values in the order given)."""
+    by_key: dict[str, list[Any]] = {}
+    for k, v in params:
+        if v not in by_key.setdefault(k, []):
+            by_key[k].append(v)
+    keys = list(by_key)
+    return [Point(tuple(zip(keys, combo)), seed, variant)
+            for combo in itertools.product(*(by_key[k] for k in keys))
+            for seed in seeds for variant in variants]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser("sweep", help="one experiment over a grid of plant parameters, seeds and run flags",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", help="experiment name, as for `hurohil run`")
+    p.add_argument("--param", dest="params", action="append", type=scenario_param, default=[], metavar="KEY=VALUE",
+                   help="plant scenario parameter; repeat a key to sweep it (--param angle_deg=5 --param angle_deg=8)")
+    p.add_argument("--seed", dest="seeds", action="append", default=[], metavar="N[,N...]",
+                   help="plant build seeds to sweep (default 0)")
+    p.add_argument("--variant", dest="variants", action="append", default=[], metavar="'FLAGS'",
+                   help="extra `hurohil run` flags, one variant per use, after '=': --variant= --variant='--no-compensation' "
+                        "(default: none)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="sim seconds of every point")
+    p.add_argument("--metric", dest="metrics", action="append", default=[], metavar="KEY",
+                   help="metrics.json key for the table and CSV (repeatable; default: the scenario's headline ones)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: a new one under ./runs/)")
+    p.add_argument("--plots", action="store_true", help="write each point's PNG plots too (slower)")
+    p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.set_defaults(func=main)
+
+
+def _check(scenario_name: str, points: list[Point], duration: float | None) -> None:
+    """Everything that can be judged before the first point starts: one line, exit 2."""
+    from plant.scenarios import make_scenario
+    sc = get_scenario(scenario_name)
+    for pt in points:
+        try:
+            make_scenario(sc.plant_scenario, {**sc.plant_params, **dict(pt.params)})
+        except ValueError as exc:
+            raise UserError(f"--param: {exc}") from None
+        try:
+            shlex.split(pt.variant)
+        except ValueError as exc:
+            raise UserError(f"--variant {pt.variant!r}: {exc}") from None
+    if duration is not None and duration <= 0:
+        raise UserError(f"--duration must be > 0 s, got {duration}")
+    from tools.cli import build_parser
+    parser = build_parser()
+    for v in dict.fromkeys(pt.variant for pt in points):   # a flag `hurohil run` does not take: now, not at point 7
+        said = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(said):
+                parser.parse_args(["run", scenario_name, *shlex.split(v)])
+        except SystemExit:
+            why = said.getvalue().strip().splitlines()[-1:] or ["not flags `hurohil run` takes"]
+            raise UserError(f"--variant {v!r}: {why[0].replace('hurohil run: error: ', '')}") from None
+
+
+def _run_point(scenario: str, pt: Point, out: Path, args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
+    cmd = [sys.executable, "-m", "tools.cli", "run", scenario, "--out", str(out), "--no-progress",
+           "--seed", str(pt.seed), *(["--duration", f"{args.duration:g}"] if args.duration else []),
+           *([] if args.plots else ["--no-plots"])]
+    for k, v in pt.params:
+        cmd += ["--param", f"{k}={json.dumps(v)}"]
+    cmd += shlex.split(pt.variant)
+    with open(out.parent / f"{out.name}.log", "wb") as logf:
+        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
+        try:
+            rc = proc.wait()
+        except KeyboardInterrupt:   # the run stops its own processes and keeps its trace: let it
+            proc.send_signal(signal.SIGINT)   # (a terminal's Ctrl-C reached it already; kill -INT did not)
+            proc.wait()
+            raise
+    return rc, _metrics(out)
+
+
+def _metrics(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads((run_dir / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        get_scenario(args.scenario)
+    except KeyError as exc:
+        raise UserError(str(exc.args[0])) from None
+    points = grid(args.params, _seeds(args.seeds) or [0], args.variants or [""])
+    _check(args.scenario, points, args.duration)
+    out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-sweep-{args.scenario}"
+    if out.exists() and any(out.iterdir()):
+        raise UserError(f"{out} exists and is not empty; choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"hurohil sweep {args.scenario}: {len(points)} points -> {out}", file=sys.stderr)
+    rows: list[dict[str, Any]] = []
+    interrupted = False
+    progress = task = None
+    if args.progress:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        progress = Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
+                            TextColumn("{task.fields[point]}"), TimeElapsedColumn())
+        progress.start()
+        task = progress.add_task("sweep", total=len(points), point="")
+    try:
+        for i, pt in enumerate(points):
+            name = pt.name(i)
+            if progress is not None:
+                progress.update(task, point=name)
+            try:
+                rc, metrics = _run_point(args.scenario, pt, out / name, args)
+            except KeyboardInterrupt:
+                rc, metrics = 130, _metrics(out / name)
+            rows.append({"point": name, "params": dict(pt.params), "seed": pt.seed, "variant": pt.variant,
+                         "returncode": rc, "metrics": metrics})
+            if rc == 130 or rc == -signal.SIGINT:
+                interrupted = True
+                break
+            if rc != 0:
+                print(f"hurohil sweep: {name} exited with code {rc}: {last_line(out / (name + '.log'))}",
+                      file=sys.stderr)
+            if progress is not None:
+                progress.advance(task)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if progress is not None:
+            progress.stop()
+    metrics_keys = args.metrics or [k for k in DEFAULT_METRICS
+                                    if any((r["metrics"] or {}).get(k) is not None for r in rows)]
+    (out / "sweep.json").write_text(json.dumps({"scenario": args.scenario, "points": rows,
+                                                "interrupted": interrupted}, indent=2, default=str))
+    _write_csv(out / "sweep.csv", rows, metrics_keys)
+    _print_table(args.scenario, rows, metrics_keys)
+    if interrupted:
+        print(f"interrupted after {len(rows)} of {len(points)} points; what ran is in {out}", file=sys.stderr)
+        return 130
+    return 0 if all(r["returncode"] == 0 for r in rows) else 1
+
+
+def _axes(rows: list[dict[str, Any]]) -> list[str]:
+    """The columns that tell points apart: swept parameter keys, seed, variant (when they vary)."""
+    keys = list(dict.fromkeys(k for r in rows for k in r["params"]))
+    cols = [k for k in keys if len({json.dumps(r["params"].get(k)) for r in rows}) > 1]
+    cols += [c for c in ("seed", "variant") if len({r[c] for r in rows}) > 1]
+    return cols or keys[:1]
+
+
+def _cell(row: dict[str, Any], col: str) -> Any:
+    if col in ("seed", "variant"):
+        return row[col]
+    if col in row["params"]:
+        return row["params"][col]
+    return (row["metrics"] or {}).get(col)
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]], metrics_keys: list[str]) -> None:
+    cols = _axes(rows) if rows else []
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["point", *cols, "returncode", *metrics_keys])
+        for r in rows:
+            w.writerow([r["point"], *(_short(_cell(r, c)) for c in cols), r["returncode"],
+                        *(_cell(r, k) for k in metrics_keys)])
+
+
+def _print_table(scenario: str, rows: list[dict[str, Any]], metrics_keys: list[str]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+    cols = _axes(rows) if rows else []
+    t = Table(title=f"hurohil sweep {scenario}: {len(rows)} points")
+    for c in cols:
+        t.add_column(c)
+    for k in metrics_keys:   # spaced, so that a narrow terminal wraps the header instead of cutting it
+        t.add_column(k.replace("_", " "), justify="right")
+    for r in rows:
+        vals = []
+        for k in metrics_keys:
+            v = _cell(r, k)
+            vals.append("-" if v is None else f"{v:.3g}" if isinstance(v, float) else str(v))
+        if r["metrics"] is None:
+            vals = [f"exit {r['returncode']}"] + ["-"] * (len(metrics_keys) - 1)
+        t.add_row(*(_short(_cell(r, c)) for c in cols), *vals)
+    Console().print(t)
