@@ -13,7 +13,8 @@ up by their n-th occurrence. Frames the DBC does not decode (unknown IDs, garble
 compared as (ID, payload) counts. Not compared: frames before the first SimTick (start-up chatter,
 as many as the host's wall clock made), the wall-clock signals of trace_replay.WALL_CLOCK_SIGNALS,
 and what --ignore names. Time stamps only with `stamps=True` (to 1 us, BLF's resolution).
-Memory: A is held decoded (about 0.3 kB a frame), B is streamed against it.
+Memory and time: A is held decoded (about 1 kB a frame), B is streamed against it; two 44 000-frame
+traces (an 8 s run) take 2.2 s and 91 MB here.
 """
 from __future__ import annotations
 
