@@ -37,7 +37,7 @@ from tools.cmd_run import last_line
 from tools.run_scenarios import get_scenario
 
 # headline metrics, in this order, where a scenario has them (--metric chooses others)
-DEFAULT_METRICS = ("fell", "zmp_x_err_rms_mm", "zmp_y_err_rms_mm", "zmp_fsr_vs_truth_rms_mm",
+DEFAULT_METRICS = ("fell", "fell_at_s", "zmp_x_err_rms_mm", "zmp_y_err_rms_mm", "zmp_fsr_vs_truth_rms_mm",
                    "yaw_moment_peak_ma20ms_kgcm2s2", "steps", "heading_drift_deg", "hand_err_after_1s_mm",
                    "zmp_margin_min_mm", "realtime_factor")
 
