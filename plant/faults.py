@@ -11,6 +11,9 @@ same way every time. A fault names a DBC message and a window of simulated time:
                             were at T0: a sensor board stuck on one reading, which no staleness
                             check sees
     lose:MESSAGE@T0-T1      it discards MESSAGE (a frame it receives) as if the wire had lost it
+    lag:MESSAGE@T0-T1+D     it sends MESSAGE on time with a fresh Tick but the readings of D s
+                            earlier: a sensor with D of latency (a filter, a slow ADC, a gateway),
+                            for latency-margin experiments (`hurohil sweep --variant=...`)
 
 Ticks are plant ticks (the feedback of tick k and the commands stamped k); T1 is exclusive, so
 ``drop:EncoderFeedback@2-2.01`` takes the 10 encoder frames of ticks 2000..2009. A lost command
@@ -22,14 +25,18 @@ from __future__ import annotations
 
 import math
 import re
+from collections import deque
 from dataclasses import dataclass
 
 import can
 
-KINDS = ("drop", "corrupt", "freeze", "lose")
+KINDS = ("drop", "corrupt", "freeze", "lose", "lag")
+RECODED = ("freeze", "lag")   # kinds that re-encode the frame (they need the DBC's codec)
 TICK_S = 1e-3       # the plant tick the windows are counted in
-_SPEC = re.compile(r"^(?P<kind>[a-z]+):(?P<msg>[A-Za-z0-9_]+)@(?P<t0>[0-9.eE+-]+)-(?P<t1>[0-9.eE+-]+)$")
-_FORM = "KIND:MESSAGE@T0-T1 (e.g. drop:EncoderFeedback@2-2.02, times in simulated seconds)"
+_NUM = r"[0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?"
+_SPEC = re.compile(rf"^(?P<kind>[a-z]+):(?P<msg>[A-Za-z0-9_]+)@(?P<t0>{_NUM})-(?P<t1>{_NUM})(?:\+(?P<lag>{_NUM}))?$")
+_FORM = ("KIND:MESSAGE@T0-T1 (e.g. drop:EncoderFeedback@2-2.02, times in simulated seconds; "
+         "lag:MESSAGE@T0-T1+D adds the latency D s)")
 
 
 @dataclass(frozen=True)
@@ -39,10 +46,12 @@ class Fault:
     frame_id: int
     start_tick: int     # first plant tick it acts on
     end_tick: int       # first tick it no longer acts on
+    lag_ticks: int = 0  # lag: how many ticks old the readings sent are
 
     @property
     def spec(self) -> str:
-        return f"{self.kind}:{self.message}@{self.start_tick * TICK_S:g}-{self.end_tick * TICK_S:g}"
+        lag = f"+{self.lag_ticks * TICK_S:g}" if self.kind == "lag" else ""
+        return f"{self.kind}:{self.message}@{self.start_tick * TICK_S:g}-{self.end_tick * TICK_S:g}{lag}"
 
 
 def parse_fault(text: str, sent: dict[str, int], received: dict[str, int]) -> Fault:
@@ -68,7 +77,15 @@ def parse_fault(text: str, sent: dict[str, int], received: dict[str, int]) -> Fa
     start, end = int(math.ceil(t0 / TICK_S - 1e-9)), int(math.ceil(t1 / TICK_S - 1e-9))
     if end <= start:
         raise ValueError(f"fault {text!r}: the window holds no {TICK_S * 1e3:g} ms tick; make it longer")
-    return Fault(kind, msg, pool[msg], start, end)
+    lag = 0
+    if (m["lag"] is None) != (kind != "lag"):
+        raise ValueError(f"fault {text!r}: " + ("lag needs its latency, e.g. lag:FsrFeedback@2-4+0.005"
+                                                if kind == "lag" else f"only lag takes +D, not {kind}"))
+    if kind == "lag":
+        lag = int(round(float(m["lag"]) / TICK_S))
+        if lag < 1:
+            raise ValueError(f"fault {text!r}: a latency of at least one {TICK_S * 1e3:g} ms tick, e.g. +0.003")
+    return Fault(kind, msg, pool[msg], start, end, lag)
 
 
 class FaultPlan:
@@ -77,10 +94,11 @@ class FaultPlan:
     def __init__(self, faults: list[Fault], codec=None) -> None:
         self.faults = list(faults)
         self.hits = [0] * len(self.faults)
-        self.codec = codec                  # freeze re-encodes the held values with the fresh Tick
+        self.codec = codec                  # freeze and lag re-encode held values with the fresh Tick
         self._held: dict[int, dict[str, float]] = {}      # fault index -> the values frozen at T0
-        if codec is None and any(f.kind == "freeze" for f in self.faults):
-            raise ValueError("a freeze fault needs the codec of the plant's DBC")
+        self._past: dict[int, deque] = {}                  # lag fault index -> the last lag_ticks + 1 readings
+        if codec is None and any(f.kind in RECODED for f in self.faults):
+            raise ValueError(f"a {' or '.join(RECODED)} fault needs the codec of the plant's DBC")
         self._out: dict[int, list[int]] = {}
         self._in: dict[int, list[int]] = {}
         for i, f in enumerate(self.faults):
@@ -96,15 +114,21 @@ class FaultPlan:
         return None
 
     def outgoing(self, frame: can.Message, tick: int) -> can.Message | None:
-        """The frame to send at plant tick `tick`: as it is, None (dropped), or garbled."""
-        i = self._acting(self._out.get(frame.arbitration_id), tick)
+        """The frame to send at plant tick `tick`: as it is, None (dropped), garbled or re-encoded."""
+        idx = self._out.get(frame.arbitration_id)
+        if idx is None:
+            return frame
+        for j in idx:   # a lag fault remembers the readings before its window too
+            if self.faults[j].kind == "lag":
+                self._remember(j, frame)
+        i = self._acting(idx, tick)
         if i is None:
             return frame
         kind = self.faults[i].kind
         if kind == "drop":
             return None
-        if kind == "freeze":
-            return self._frozen(i, frame)
+        if kind in RECODED:
+            return self._frozen(i, frame) if kind == "freeze" else self._lagged(i, frame)
         data = bytes(frame.data[:-1])           # one byte short: no receiver can decode it
         return can.Message(arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended_id,
                            is_fd=frame.is_fd, bitrate_switch=frame.bitrate_switch, data=data,
@@ -117,6 +141,19 @@ class FaultPlan:
         name, values = decoded
         held = self._held.setdefault(i, dict(values))
         return self.codec.encode(name, {**held, "Tick": values["Tick"]})
+
+    def _remember(self, i: int, frame: can.Message) -> None:
+        decoded = self.codec.decode(frame)
+        if decoded is not None:
+            self._past.setdefault(i, deque(maxlen=self.faults[i].lag_ticks + 1)).append(decoded)
+
+    def _lagged(self, i: int, frame: can.Message) -> can.Message:
+        """The oldest reading kept (lag_ticks old once the plant has run that long), stamped now."""
+        past = self._past.get(i)
+        if not past:
+            return frame
+        name, values = past[-1]
+        return self.codec.encode(name, {**past[0][1], "Tick": values["Tick"]})
 
     def loses(self, frame_id: int, stamp: int) -> bool:
         """Whether a received frame stamped `stamp` (the tick it answers) is lost to a fault."""

@@ -67,7 +67,8 @@ def test_plan_drops_garbles_and_loses_only_inside_its_windows():
     assert [f["frames"] for f in plan.summary()] == [2, 1, 2]
 
 
-FAULTS = ("drop:EncoderFeedback@0.3-0.32", "lose:DcMotorCmd@0.6-0.61", "corrupt:FsrFeedback@0.9-0.901")
+FAULTS = ("drop:EncoderFeedback@0.3-0.32", "lose:DcMotorCmd@0.6-0.61", "corrupt:FsrFeedback@0.9-0.901",
+          "lag:ImuFeedback@1-1.1+0.003")
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +82,7 @@ def fault_runs(tmp_path_factory, hurohil_run) -> tuple[Path, dict, Path, dict]:
 def test_faults_over_the_bus_reach_the_firmware_and_the_watchdogs(fault_runs):
     out, m, _b, _mb = fault_runs
     assert m["faults"] == {"drop:EncoderFeedback@0.3-0.32": 20, "lose:DcMotorCmd@0.6-0.61": 10,
-                           "corrupt:FsrFeedback@0.9-0.901": 1}
+                           "corrupt:FsrFeedback@0.9-0.901": 1, "lag:ImuFeedback@1-1.1+0.003": 100}
     r = m["fault_response"]
     # 20 ticks without encoders: stale from the 5th, SAFE until fresh feedback is back
     assert 10 <= r["pc104_safe_ms"] <= 20 and r["pc104_feedback_timeouts"] == 21   # 20 encoder + 1 FSR
@@ -96,6 +97,18 @@ def test_faults_over_the_bus_reach_the_firmware_and_the_watchdogs(fault_runs):
     applied = np.isin(plant["tick"], safe_ticks + 1)         # a command of tick k acts from k + 1
     assert applied.sum() == len(safe_ticks) > 0
     assert np.all(plant["dc_duty"][applied] == 0) and np.all(plant["dc_enable"][applied])
+    # the lagged IMU frames on the bus: Tick k, the gyro the plant read at k - 3 (to the DBC's 0.001)
+    codec = Codec()
+    sent = {}
+    with can.LogReader(str(out / "run" / "trace.blf")) as reader:
+        for frame in reader:
+            got = codec.decode(frame) if frame.arbitration_id == codec.message("ImuFeedback").frame_id else None
+            if got is not None:
+                sent[int(got[1]["Tick"])] = [got[1][s] for s in ("GyroX", "GyroY", "GyroZ")]
+    row = {int(k): i for i, k in enumerate(plant["tick"])}
+    for k, back in ((999, 0), (1000, 3), (1099, 3), (1100, 0)):
+        assert np.allclose(sent[k], plant["gyro"][row[k - back]], atol=6e-4), k
+    assert not np.allclose(sent[1050], plant["gyro"][row[1050]], atol=6e-4)   # it is not the fresh reading
 
 
 @pytest.mark.slow
@@ -112,6 +125,29 @@ def test_run_plots_find_the_fault_windows_in_the_plant_summary(tmp_path):
     plan = FaultPlan([parse_fault("drop:EncoderFeedback@0.3-0.32", SENT, RECEIVED)])
     (tmp_path / "plant_summary.json").write_text(json.dumps({"faults": plan.summary()}))
     assert _fault_windows(tmp_path) == [("drop:EncoderFeedback@0.3-0.32", 0.3, 0.32)]
+
+
+def test_lag_sends_on_time_with_a_fresh_tick_and_the_readings_of_d_earlier():
+    codec = Codec()
+    plan = fault_plan(["lag:ImuFeedback@0.01-0.013+0.002"], codec, CONSUMED, lockstep=True)
+    assert plan.faults[0].lag_ticks == 2 and plan.faults[0].spec == "lag:ImuFeedback@0.01-0.013+0.002"
+    def imu(k: int):
+        return codec.encode("ImuFeedback", {"Tick": k, "GyroX": 0.0, "GyroY": 0.0, "GyroZ": 0.1 * k,
+                                            "AccX": 0.0, "AccY": 0.0, "AccZ": 9.81})
+    sent = [codec.decode(plan.outgoing(imu(k), k))[1] for k in range(5, 15)]
+    assert [v["Tick"] for v in sent] == list(range(5, 15))               # never stale by its stamp
+    assert [round(v["GyroZ"], 3) for v in sent] == [0.5, 0.6, 0.7, 0.8, 0.9, 0.8, 0.9, 1.0, 1.3, 1.4]
+    assert plan.summary()[0]["frames"] == 3
+
+
+@pytest.mark.parametrize("spec, says", [
+    ("lag:ImuFeedback@1-2", "lag needs its latency"),
+    ("drop:ImuFeedback@1-2+0.003", "only lag takes"),
+    ("lag:ImuFeedback@1-2+0.0002", "at least one 1 ms tick"),
+])
+def test_lag_specs_say_what_is_wrong(spec, says):
+    with pytest.raises(ValueError, match=says):
+        fault_plan([spec], Codec(), CONSUMED, lockstep=True)
 
 
 def test_freeze_sends_on_time_with_a_fresh_tick_and_the_values_held_from_the_window_start():
