@@ -96,9 +96,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--stop-when-fallen", type=float, default=None, metavar="S",
                    help="stop this many sim seconds after the robot falls")
     p.add_argument("--fault", dest="faults", action="append", default=[], metavar="KIND:MESSAGE@T0-T1",
-                   help="inject a fault (repeatable): drop, corrupt, freeze or lag (+D s of latency) a frame the plant sends, or lose "
-                        "one it receives, for sim times in [T0, T1) s, e.g. drop:EncoderFeedback@2-2.02 "
-                        "(plant/faults.py)")
+                   help="inject a fault (repeatable): drop, corrupt, freeze or lag (+D s of latency) a frame "
+                        "the plant sends, or lose one it receives, for sim times in [T0, T1) s, e.g. "
+                        "drop:EncoderFeedback@2-2.02 or lag:FsrFeedback@0-8+0.005 (plant/faults.py)")
     p.add_argument("--hardware", default="plant.hardware:PlantHardware", help=argparse.SUPPRESS)
     add_bus_arguments(p)
     p.set_defaults(func=run)
