@@ -93,12 +93,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--seed", dest="seeds", action="append", default=[], metavar="N[,N...]",
                    help="plant build seeds to sweep (default 0)")
     p.add_argument("--variant", dest="variants", action="append", default=[], metavar="'FLAGS'",
-                   help="extra `hurohil run` flags, one variant per use, after '=': --variant= --variant='--no-compensation' "
-                        "(default: none)")
+                   help="extra `hurohil run` flags, one variant per use, after '=': --variant= "
+                        "--variant='--no-compensation' (default: none)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="sim seconds of every point")
     p.add_argument("--metric", dest="metrics", action="append", default=[], metavar="KEY",
                    help="metrics.json key for the table and CSV (repeatable; default: the scenario's headline ones)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: a new one under ./runs/)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default: a new one under ./runs/)")
     p.add_argument("--plots", action="store_true", help="write each point's PNG plots too (slower)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.set_defaults(func=main)
