@@ -50,7 +50,9 @@ SCENARIOS: dict[str, RunScenario] = {s.name: s for s in (
                 "flat", {}, walk_s(4), "walk", firmware_args={"steps": 4}),
     RunScenario("walk", "20 steps on flat ground with compensation and arm swing", "flat", {},
                 walk_s(20), "walk", firmware_args={"steps": 20}),
-    RunScenario("push", "standing, pushed on the torso", "push", {}, 5.0, "stand"),
+    RunScenario("push", "standing, pushed on the torso (8 N, 0.1 s): falls on the rebound with the "
+                "paper's compensation (made for slow disturbances), stands with --no-compensation",
+                "push", {}, 5.0, "stand"),
     RunScenario("ifpc-ellipse", "seed 001 section 4 at HSR-V scale: CoM ellipse, hands on circles "
                 "from 4 s, CoM still from 12 s, 18 s after a 1.8 s start-up",
                 "flat", {}, IFPC_STARTUP_S + IFPC_SCENARIO_S, "stand", controller="ifpc",
