@@ -34,7 +34,8 @@ KINDS = ("drop", "corrupt", "freeze", "lose", "lag")
 RECODED = ("freeze", "lag")   # kinds that re-encode the frame (they need the DBC's codec)
 TICK_S = 1e-3       # the plant tick the windows are counted in
 _NUM = r"[0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?"
-_SPEC = re.compile(rf"^(?P<kind>[a-z]+):(?P<msg>[A-Za-z0-9_]+)@(?P<t0>{_NUM})-(?P<t1>{_NUM})(?:\+(?P<lag>{_NUM}))?$")
+_SPEC = re.compile(rf"^(?P<kind>[a-z]+):(?P<msg>[A-Za-z0-9_]+)@(?P<t0>{_NUM})-(?P<t1>{_NUM})"
+                   rf"(?:\+(?P<lag>{_NUM}))?$")
 _FORM = ("KIND:MESSAGE@T0-T1 (e.g. drop:EncoderFeedback@2-2.02, times in simulated seconds; "
          "lag:MESSAGE@T0-T1+D adds the latency D s)")
 
