@@ -30,6 +30,7 @@ def test_the_grid_crosses_every_axis_in_the_order_given():
     (["--param", "angle=3"], "no parameter(s) ['angle']"),
     (["--variant=--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     (["--seed", "zero"], "seeds are whole numbers"),
+    (["--jobs", "0"], "--jobs must be at least 1"),
 ])
 def test_a_bad_axis_is_one_line_before_any_point_runs(tmp_path, flags, says):
     proc = subprocess.run(SWEEP + ["tilt-board", "--out", str(tmp_path / "sw"), *flags], cwd=REPO,
@@ -42,9 +43,10 @@ def test_a_bad_axis_is_one_line_before_any_point_runs(tmp_path, flags, says):
 
 @pytest.mark.slow
 def test_a_sweep_over_seeds_runs_each_point_and_tabulates_them(tmp_path):
+    """Two points at once (--jobs 2), then one of them alone: lockstep gives it the same metrics."""
     out = tmp_path / "sw"
-    proc = subprocess.run(SWEEP + ["stand", "--seed", "0,1", "--duration", "1.5", "--out", str(out), "--no-progress"],
-                          cwd=REPO, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(SWEEP + ["stand", "--seed", "0,1", "--duration", "1.5", "--out", str(out), "--no-progress",
+                                   "--jobs", "2"], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     swept = json.loads((out / "sweep.json").read_text())
     assert [p["seed"] for p in swept["points"]] == [0, 1] and not swept["interrupted"]
@@ -57,3 +59,10 @@ def test_a_sweep_over_seeds_runs_each_point_and_tabulates_them(tmp_path):
     assert [r["seed"] for r in rows] == ["0", "1"]
     assert [float(r["zmp_fsr_vs_truth_rms_mm"]) for r in rows] == pytest.approx(fsr)
     assert "hurohil sweep stand: 2 points" in proc.stdout
+    alone = subprocess.run(SWEEP + ["stand", "--seed", "1", "--duration", "1.5", "--out", str(tmp_path / "one"),
+                                    "--no-progress"], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert alone.returncode == 0, alone.stderr[-2000:]
+    one = json.loads((tmp_path / "one" / "sweep.json").read_text())["points"][0]["metrics"]
+    two = swept["points"][1]["metrics"]
+    for key in ("zmp_x_err_rms_mm", "zmp_y_err_rms_mm", "zmp_fsr_vs_truth_rms_mm", "yaw_moment_peak_kgcm2s2"):
+        assert one[key] == two[key], key

@@ -2,8 +2,10 @@
 
 Why: robustness is a curve, not a point. How far can the board tilt before the robot falls, how
 much does the ZMP error grow with a 10 % heavier robot, does a result hold for other builds of
-the plant (seeds)? Each point is a whole `hurohil run` (its own folder: trace, metrics.json, logs),
-run one after the other (each already uses both CPUs), and the sweep writes one table of them.
+the plant (seeds)? Each point is a whole `hurohil run` (its own folder: trace, metrics.json, logs,
+its own embedded-bus channel), run one after the other (each keeps two cores busy) or --jobs N at
+once on a larger machine: lockstep points give the same results either way. The sweep writes one
+table of them.
 
 Axes, crossed with each other:
   --param KEY=VALUE   a plant scenario parameter; a key given more than once is swept over its values
@@ -101,6 +103,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a new one under ./runs/)")
     p.add_argument("--plots", action="store_true", help="write each point's PNG plots too (slower)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="points run at once (default 1: each run already keeps two cores busy); lockstep "
+                        "points give the same results at any N")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.set_defaults(func=main)
 
@@ -132,22 +137,67 @@ def _check(scenario_name: str, points: list[Point], duration: float | None) -> N
             raise UserError(f"--variant {v!r}: {why[0].replace('hurohil run: error: ', '')}") from None
 
 
-def _run_point(scenario: str, pt: Point, out: Path, args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
+def _command(scenario: str, pt: Point, out: Path, args: argparse.Namespace) -> list[str]:
     cmd = [sys.executable, "-m", "tools.cli", "run", scenario, "--out", str(out), "--no-progress",
            "--seed", str(pt.seed), *(["--duration", f"{args.duration:g}"] if args.duration else []),
            *([] if args.plots else ["--no-plots"])]
     for k, v in pt.params:
         cmd += ["--param", f"{k}={json.dumps(v)}"]
-    cmd += shlex.split(pt.variant)
-    with open(out.parent / f"{out.name}.log", "wb") as logf:
-        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
-        try:
-            rc = proc.wait()
-        except KeyboardInterrupt:   # the run stops its own processes and keeps its trace: let it
-            proc.send_signal(signal.SIGINT)   # (a terminal's Ctrl-C reached it already; kill -INT did not)
-            proc.wait()
-            raise
-    return rc, _metrics(out)
+    return cmd + shlex.split(pt.variant)
+
+
+@dataclass
+class _Running:
+    index: int
+    name: str
+    point: Point
+    proc: subprocess.Popen
+    log: Any
+
+
+def _sweep(scenario: str, points: list[Point], out: Path, args: argparse.Namespace,
+           on_start, on_done) -> tuple[dict[int, dict[str, Any]], bool]:
+    """Run the points, up to args.jobs at once (each its own embedded-bus channel); rows by index.
+
+    Ctrl-C: every running point gets SIGINT, stops its processes and keeps its trace; no new one
+    starts. A point that was interrupted by itself (a terminal's Ctrl-C reaches it too) ends the
+    sweep the same way."""
+    rows: dict[int, dict[str, Any]] = {}
+    pending = list(enumerate(points))
+    running: list[_Running] = []
+    interrupted = False
+
+    def finish(r: _Running) -> None:
+        r.log.close()
+        rc = r.proc.returncode
+        rows[r.index] = {"point": r.name, "params": dict(r.point.params), "seed": r.point.seed,
+                         "variant": r.point.variant, "returncode": rc, "metrics": _metrics(out / r.name)}
+        on_done(r.name, rc)
+
+    try:
+        while pending or running:
+            while pending and not interrupted and len(running) < args.jobs:
+                i, pt = pending.pop(0)
+                name = pt.name(i)
+                log = open(out / f"{name}.log", "wb")   # noqa: SIM115 - closed in finish()
+                running.append(_Running(i, name, pt, subprocess.Popen(
+                    _command(scenario, pt, out / name, args), stdout=log, stderr=subprocess.STDOUT), log))
+                on_start(name)
+            time.sleep(0.1)
+            for r in [r for r in running if r.proc.poll() is not None]:
+                running.remove(r)
+                finish(r)
+                interrupted = interrupted or r.proc.returncode in (130, -signal.SIGINT)
+            if interrupted:
+                pending.clear()
+    except KeyboardInterrupt:
+        interrupted = True
+        for r in running:
+            r.proc.send_signal(signal.SIGINT)
+        for r in running:
+            r.proc.wait()
+            finish(r)
+    return rows, interrupted
 
 
 def _metrics(run_dir: Path) -> dict[str, Any] | None:
@@ -162,6 +212,8 @@ def main(args: argparse.Namespace) -> int:
         get_scenario(args.scenario)
     except KeyError as exc:
         raise UserError(str(exc.args[0])) from None
+    if args.jobs < 1:
+        raise UserError(f"--jobs must be at least 1, got {args.jobs}")
     points = grid(args.params, _seeds(args.seeds) or [0], args.variants or [""])
     _check(args.scenario, points, args.duration)
     out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-sweep-{args.scenario}"
@@ -169,8 +221,6 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"{out} exists and is not empty; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     print(f"hurohil sweep {args.scenario}: {len(points)} points -> {out}", file=sys.stderr)
-    rows: list[dict[str, Any]] = []
-    interrupted = False
     progress = task = None
     if args.progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -178,30 +228,24 @@ def main(args: argparse.Namespace) -> int:
                             TextColumn("{task.fields[point]}"), TimeElapsedColumn())
         progress.start()
         task = progress.add_task("sweep", total=len(points), point="")
+
+    def on_start(name: str) -> None:
+        if progress is not None:
+            progress.update(task, point=name)
+
+    def on_done(name: str, rc: int) -> None:
+        if rc not in (0, 130, -signal.SIGINT):
+            print(f"hurohil sweep: {name} exited with code {rc}: {last_line(out / (name + '.log'))}",
+                  file=sys.stderr)
+        if progress is not None:
+            progress.advance(task)
+
     try:
-        for i, pt in enumerate(points):
-            name = pt.name(i)
-            if progress is not None:
-                progress.update(task, point=name)
-            try:
-                rc, metrics = _run_point(args.scenario, pt, out / name, args)
-            except KeyboardInterrupt:
-                rc, metrics = 130, _metrics(out / name)
-            rows.append({"point": name, "params": dict(pt.params), "seed": pt.seed, "variant": pt.variant,
-                         "returncode": rc, "metrics": metrics})
-            if rc == 130 or rc == -signal.SIGINT:
-                interrupted = True
-                break
-            if rc != 0:
-                print(f"hurohil sweep: {name} exited with code {rc}: {last_line(out / (name + '.log'))}",
-                      file=sys.stderr)
-            if progress is not None:
-                progress.advance(task)
-    except KeyboardInterrupt:
-        interrupted = True
+        by_index, interrupted = _sweep(args.scenario, points, out, args, on_start, on_done)
     finally:
         if progress is not None:
             progress.stop()
+    rows = [by_index[i] for i in sorted(by_index)]
     metrics_keys = args.metrics or [k for k in DEFAULT_METRICS
                                     if any((r["metrics"] or {}).get(k) is not None for r in rows)]
     (out / "sweep.json").write_text(json.dumps({"scenario": args.scenario, "points": rows,
