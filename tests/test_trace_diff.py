@@ -63,6 +63,15 @@ def test_a_changed_signal_is_found_at_its_tick_with_its_size():
     assert res.per_message["DcMotorCmd"][0] - res.per_message["DcMotorCmd"][1] == 1
 
 
+def test_a_tolerance_takes_small_differences_and_still_reports_them():
+    a = _frames()
+    b = _with(a, "DcMotorCmd", 42, DutyLKneePitch=0.5)
+    d = diff(a, b, CODEC).max_abs_diff["DcMotorCmd.DutyLKneePitch"]
+    near = diff(a, b, CODEC, atol=d + 1e-9)
+    assert near.same and near.max_abs_diff["DcMotorCmd.DutyLKneePitch"] == pytest.approx(d)
+    assert not diff(a, b, CODEC, atol=d / 2).same
+
+
 def test_missing_extra_and_undecodable_frames_are_counted_per_side():
     a = _frames()
     b = _frames(drop=[("EncoderFeedback", 0.05)])

@@ -389,12 +389,14 @@ def _diff(args: argparse.Namespace) -> int:
             raise UserError(f"--ignore {name}: {msg} has no signal {sig!r}")
     sources = [TraceSource(p) for p in paths]
     starts = [_start(src, db, args.start_at) for src in sources]
-    res = diff(starts[0][0], starts[1][0], codec, ignore=args.ignore or [], stamps=args.stamps)
+    if not args.atol >= 0:
+        raise UserError(f"--atol must be >= 0, got {args.atol}")
+    res = diff(starts[0][0], starts[1][0], codec, ignore=args.ignore or [], stamps=args.stamps, atol=args.atol)
     for src in sources:
         if src.stop_line():
             print(f"trace diff: {src.stop_line()}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"a": str(paths[0]), "b": str(paths[1]), "stamps": args.stamps,
+        print(json.dumps({"a": str(paths[0]), "b": str(paths[1]), "stamps": args.stamps, "atol": args.atol,
                           "start": [_start_dict(info) for _it, info in starts], **res.as_dict()}))
         return 0 if res.same else 1
     print(f"trace diff: {paths[0]} ({res.frames_a} frames) against {paths[1]} ({res.frames_b})"
@@ -492,6 +494,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="also compare time stamps (to 1 us): lockstep traces are stamped in simulated time")
     df.add_argument("--ignore", action="append", metavar="MSG[.SIG]",
                     help="a message or one signal not to compare (repeatable)")
+    df.add_argument("--atol", type=float, default=0.0, metavar="X",
+                    help="signals within X of each other (physical units) count as the same (default 0: "
+                         "bit for bit, what lockstep gives); the largest differences are reported either way")
     df.add_argument("--start-at", default="auto", metavar="MSG",
                     help="compare from the first frame of this message on; 'auto' (default): SimTick when the DBC "
                     "has it, 'none': from the first frame")

@@ -90,10 +90,11 @@ def _decoded(frames: Iterable[can.Message], codec, side: _Side):
 
 
 def diff(frames_a: Iterable[can.Message], frames_b: Iterable[can.Message], codec, *,
-         ignore: Iterable[str] = (), stamps: bool = False) -> DiffResult:
+         ignore: Iterable[str] = (), stamps: bool = False, atol: float = 0.0) -> DiffResult:
     """Compare two recordings (each from its first SimTick on: the caller's start_at).
 
-    `ignore` holds message names ("PlantStatus") or signals ("Pc104Status.LoopTimeP99")."""
+    `ignore` holds message names ("PlantStatus") or signals ("Pc104Status.LoopTimeP99"); `atol`
+    is the largest |difference| of a signal's physical value still counted the same (0: equal)."""
     ignore = set(ignore)
     skip_msgs = {i for i in ignore if "." not in i}
     skip_sigs = {tuple(i.split(".", 1)) for i in ignore if "." in i}
@@ -113,7 +114,7 @@ def diff(frames_a: Iterable[can.Message], frames_b: Iterable[can.Message], codec
         counts = res.per_message.setdefault(name, [0, 0])
         counts[0] += 1
         res.compared += 1
-        dep = frame_departure(name, tick, theirs[1], values, res.max_abs_diff, skip_sigs)
+        dep = frame_departure(name, tick, theirs[1], values, res.max_abs_diff, skip_sigs, atol)
         if dep is None and stamps and abs(stamp - theirs[0]) > STAMP_TOLERANCE_S:
             dep = Departure(tick, name, "(timestamp)", theirs[0], stamp)
             k = f"{name}.(timestamp)"

@@ -105,31 +105,35 @@ class ReplayResult:
                 "max_abs_diff": self.max_abs_diff, "per_message": self.per_message, "wall_s": self.wall_s}
 
 
-def _differs(a: Any, b: Any) -> bool:
-    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
-        return False
-    return a != b
+def _difference(a: Any, b: Any) -> float:
+    """|a - b| (0 for equal values and for two NaNs; inf for what cannot be subtracted)."""
+    if a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)):
+        return 0.0
+    try:
+        d = abs(float(b) - float(a))
+    except (TypeError, ValueError):
+        return math.inf
+    return math.inf if math.isnan(d) else d
 
 
 def frame_departure(name: str, tick: int, want: dict[str, float], have: dict[str, float],
-                    max_abs_diff: dict[str, float], ignore: set[tuple[str, str]] = frozenset()) -> Departure | None:
-    """The first signal of one frame that differs (None: the frame is identical); the largest
-    |difference| per "Message.Signal" goes into max_abs_diff. Wall-clock signals are skipped."""
+                    max_abs_diff: dict[str, float], ignore: set[tuple[str, str]] = frozenset(),
+                    atol: float = 0.0) -> Departure | None:
+    """The first signal of one frame that differs by more than `atol` (None: the frame is the
+    same); the largest |difference| per "Message.Signal" goes into max_abs_diff, within atol or
+    not. Wall-clock signals are skipped."""
     first: Departure | None = None
     for sig, w in want.items():
         if (name, sig) in WALL_CLOCK_SIGNALS or (name, sig) in ignore:
             continue
         h = have.get(sig)
-        if not _differs(w, h):
+        d = _difference(w, h)
+        if d == 0.0:
             continue
-        if first is None:
-            first = Departure(tick, name, sig, w, h)
-        try:
-            d = abs(float(h) - float(w))
-        except (TypeError, ValueError):
-            d = math.inf
         k = f"{name}.{sig}"
         max_abs_diff[k] = max(max_abs_diff.get(k, 0.0), d)
+        if first is None and d > atol:
+            first = Departure(tick, name, sig, w, h)
     return first
 
 
