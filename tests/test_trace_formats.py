@@ -123,3 +123,24 @@ def test_two_channels_are_kept_apart(tmp_path, capsys):
     assert [c["channel"] for c in chans] == [0, 1] and chans[0]["peak"] > chans[1]["peak"]
     rc, out, _ = run(["trace", "stats", str(path), "--dbc", str(VEHICLE_DBC)], capsys)
     assert rc == 0 and "Ch" in out and "channel 1" in out
+
+
+def test_a_long_read_shows_progress_and_reads_the_same_frames(tmp_path, monkeypatch):
+    import tools.trace_io as tio
+    from tools.trace_synth import write_lockstep_trace
+    path = write_lockstep_trace(tmp_path / "t.blf", 1.0)
+    plain = [(f.arbitration_id, bytes(f.data), f.timestamp) for f in tio.TraceSource(path, progress=False)]
+    monkeypatch.setattr(tio, "PROGRESS_AFTER_S", 0.0)
+    monkeypatch.setattr(tio, "PROGRESS_EVERY", 1000)
+    seen: list[tuple[int, int]] = []
+    real_update = tio.ReadProgress.update
+
+    def update(self, reader, frames):
+        real_update(self, reader, frames)
+        seen.append((frames, self._bar.tasks[0].completed))
+    monkeypatch.setattr(tio.ReadProgress, "update", update)
+    shown = [(f.arbitration_id, bytes(f.data), f.timestamp) for f in tio.TraceSource(path, progress=True)]
+    assert shown == plain and len(plain) > 5000
+    assert [n for n, _ in seen] == list(range(1000, len(plain) + 1, 1000))
+    pos = [p for _, p in seen]
+    assert pos == sorted(pos) and 0 < pos[-1] <= path.stat().st_size     # bytes behind the reader

@@ -45,14 +45,61 @@ def check_readable(path: str | pathlib.Path) -> pathlib.Path:
     return p
 
 
-class TraceSource:
-    """Frames of one log file, streamed; after iteration ``stopped`` is None or a one-line reason."""
+PROGRESS_AFTER_S = 1.0      # a file read for longer than this shows how far it has got (stderr, a terminal)
+PROGRESS_EVERY = 20_000     # frames between two looks at the clock and the file position
 
-    def __init__(self, path: str | pathlib.Path) -> None:
+
+class ReadProgress:
+    """A transient bar on stderr for a long read: the share of the file's bytes behind the reader.
+
+    Why: a million-frame trace takes 10-30 s to check or compare, and a long run shows progress.
+    It appears only after PROGRESS_AFTER_S, and only on a terminal (pipes and CI logs stay clean)."""
+
+    def __init__(self, path: pathlib.Path, enabled: bool | None = None) -> None:
+        import sys
+        self.path = path
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.t0 = time.monotonic()
+        self.size = path.stat().st_size
+        self._bar = None
+        self._task = None
+
+    def update(self, reader: object, frames: int) -> None:
+        if not self.enabled or time.monotonic() - self.t0 < PROGRESS_AFTER_S:
+            return
+        f = getattr(reader, "file", None)
+        try:
+            pos = f.tell() if f is not None and not _suffix(self.path)[1] else None
+        except (OSError, ValueError):
+            pos = None
+        if self._bar is None:
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+            self._bar = Progress(TextColumn(f"reading {self.path.name}"), BarColumn(),
+                                 TextColumn("{task.fields[frames]} frames"), TimeElapsedColumn(),
+                                 console=Console(stderr=True), transient=True)
+            self._bar.start()
+            self._task = self._bar.add_task("read", total=self.size if pos is not None else None, frames=0)
+        self._bar.update(self._task, completed=pos or 0, frames=f"{frames:,}")
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+            self._bar = None
+
+
+class TraceSource:
+    """Frames of one log file, streamed; after iteration ``stopped`` is None or a one-line reason.
+
+    progress: None = a bar on stderr when it is a terminal and the read takes a while
+    (ReadProgress), True / False to force it on or off."""
+
+    def __init__(self, path: str | pathlib.Path, progress: bool | None = None) -> None:
         self.path = check_readable(path)
         self.frames = 0
         self.last_timestamp: float | None = None
         self.stopped: str | None = None
+        self.progress = progress
 
     def _open(self) -> can.io.generic.MessageReader:
         try:
@@ -62,15 +109,19 @@ class TraceSource:
 
     def __iter__(self) -> Iterator[can.Message]:
         reader = self._open()
+        bar = ReadProgress(self.path, self.progress)
         n = 0
         msg = None
         try:
             for msg in reader:
                 n += 1
+                if n % PROGRESS_EVERY == 0:
+                    bar.update(reader, n)
                 yield msg
         except Exception as exc:  # noqa: BLE001 - a corrupt file ends the stream, it never crashes
             self.stopped = f"{type(exc).__name__}: {exc}".strip()
         finally:
+            bar.close()
             self.frames = n
             if msg is not None:
                 self.last_timestamp = msg.timestamp
