@@ -7,8 +7,11 @@ with its output discarded, alternating, and prints the medians side by side with
 Target: ratio <= 2. The machine is shared and wall times swing by 2-4x when other work runs, so
 the ratio is taken on process CPU time (time.process_time: this process only, no waiting for a
 core); wall-clock medians are printed next to it. Run it once or twice, read medians.
+--diff also times `trace diff` of the file against itself (both sides read and decoded, one held):
+2026-12-14, 300 000 frames, medians of 2: bare read 5.6 us a frame, stats 7.9 (1.41x), diff 30.3
+(5.4x: two reads and two decodes; identical frames take one dict comparison).
 
-    python benchmarks/trace_speed.py [--frames N] [--repeat R] [--file PATH] [--full-decode]
+    python benchmarks/trace_speed.py [--frames N] [--repeat R] [--file PATH] [--full-decode] [--diff]
 """
 from __future__ import annotations
 
@@ -44,15 +47,15 @@ def bare(path: Path) -> tuple[tuple[float, float], int]:
     return (time.process_time() - c, time.perf_counter() - t), n
 
 
-def stats(path: Path, extra: list[str]) -> tuple[float, float]:
-    """(CPU s, wall s) of `hurohil trace stats PATH --dbc hsrv --json`, in this process."""
+def timed(argv: list[str]) -> tuple[float, float]:
+    """(CPU s, wall s) of `hurohil ARGV` in this process, its output discarded."""
     sink = io.StringIO()
     c, t = time.process_time(), time.perf_counter()
     with contextlib.redirect_stdout(sink):
-        rc = hurohil(["trace", "stats", str(path), "--dbc", "hsrv", "--json", *extra])
+        rc = hurohil(argv)
     dt = (time.process_time() - c, time.perf_counter() - t)
     if rc != 0:
-        raise SystemExit(f"trace stats failed with exit code {rc}")
+        raise SystemExit(f"hurohil {' '.join(argv[:2])} failed with exit code {rc}")
     return dt
 
 
@@ -62,6 +65,7 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--file", type=Path, help="BLF to use (built if missing; default: a temporary file)")
     ap.add_argument("--full-decode", action="store_true", help="also time stats --full-decode (cantools per frame)")
+    ap.add_argument("--diff", action="store_true", help="also time `trace diff` of the file against itself")
     a = ap.parse_args()
     tmp = None
     path = a.file
@@ -71,17 +75,20 @@ def main() -> int:
     if not path.exists():
         print(f"building {path} with {a.frames} frames ...", flush=True)
         print(f"  built in {build(path, a.frames):.1f} s, {path.stat().st_size / 1e6:.1f} MB", flush=True)
-    variants = {"stats --dbc": []}
+    stats = ["trace", "stats", str(path), "--dbc", "hsrv", "--json"]
+    variants = {"stats --dbc": stats}
     if a.full_decode:
-        variants["stats --dbc --full-decode"] = ["--full-decode"]
+        variants["stats --dbc --full-decode"] = stats + ["--full-decode"]
+    if a.diff:   # reads and decodes the file twice, holds one side: expect about 2x stats
+        variants["diff (the file against itself)"] = ["trace", "diff", str(path), str(path), "--json"]
     t_bare: list[tuple[float, float]] = []
     t_var: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
     n = 0
     for r in range(a.repeat):
         dt, n = bare(path)
         t_bare.append(dt)
-        for name, extra in variants.items():
-            t_var[name].append(stats(path, extra))
+        for name, argv in variants.items():
+            t_var[name].append(timed(argv))
         print(f"  run {r + 1}/{a.repeat} (CPU / wall s): bare {dt[0]:.2f} / {dt[1]:.2f}, " +
               ", ".join(f"{k} {v[-1][0]:.2f} / {v[-1][1]:.2f}" for k, v in t_var.items()), flush=True)
 

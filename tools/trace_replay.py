@@ -122,6 +122,8 @@ def frame_departure(name: str, tick: int, want: dict[str, float], have: dict[str
     """The first signal of one frame that differs by more than `atol` (None: the frame is the
     same); the largest |difference| per "Message.Signal" goes into max_abs_diff, within atol or
     not. Wall-clock signals are skipped."""
+    if want == have:     # the lockstep case, one C-level comparison (two NaNs fall through to the loop)
+        return None
     first: Departure | None = None
     for sig, w in want.items():
         if (name, sig) in WALL_CLOCK_SIGNALS or (name, sig) in ignore:
