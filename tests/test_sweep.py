@@ -26,6 +26,17 @@ def test_the_grid_crosses_every_axis_in_the_order_given():
     assert name == "p007-force_n=12,0,0-seed=3-mass-scale_1.1"
 
 
+def test_the_sweep_plot_takes_numbers_categories_gaps_and_booleans(tmp_path):
+    from tools.cmd_sweep import plot_sweep
+    rows = [{"point": f"p{i}", "params": {"angle_deg": a}, "seed": 0, "variant": v, "returncode": 0,
+             "metrics": None if (a, v) == (8, "") else {"zmp_x_err_rms_mm": a / 10, "fell": v != ""}}
+            for i, (a, v) in enumerate([(5, ""), (5, "--no-compensation"), (8, ""), (8, "--no-compensation")])]
+    png = plot_sweep(tmp_path / "a.png", "tilt-board", rows, ["zmp_x_err_rms_mm", "fell"])
+    assert png.stat().st_size > 10_000
+    by_variant = [dict(r, params={}) for r in rows]                     # only the variant varies
+    assert plot_sweep(tmp_path / "b.png", "tilt-board", by_variant, ["fell"]).stat().st_size > 5_000
+
+
 @pytest.mark.parametrize("flags, says", [
     (["--param", "angle=3"], "no parameter(s) ['angle']"),
     (["--variant=--no-such-flag"], "unrecognized arguments: --no-such-flag"),
@@ -46,7 +57,8 @@ def test_a_sweep_over_seeds_runs_each_point_and_tabulates_them(tmp_path):
     """Two points at once (--jobs 2), then one of them alone: lockstep gives it the same metrics."""
     out = tmp_path / "sw"
     proc = subprocess.run(SWEEP + ["stand", "--seed", "0,1", "--duration", "1.5", "--out", str(out), "--no-progress",
-                                   "--jobs", "2"], cwd=REPO, capture_output=True, text=True, timeout=600)
+                                   "--jobs", "2", "--plot", "zmp_fsr_vs_truth_rms_mm"],
+                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     swept = json.loads((out / "sweep.json").read_text())
     assert [p["seed"] for p in swept["points"]] == [0, 1] and not swept["interrupted"]
@@ -59,6 +71,7 @@ def test_a_sweep_over_seeds_runs_each_point_and_tabulates_them(tmp_path):
     assert [r["seed"] for r in rows] == ["0", "1"]
     assert [float(r["zmp_fsr_vs_truth_rms_mm"]) for r in rows] == pytest.approx(fsr)
     assert "hurohil sweep stand: 2 points" in proc.stdout
+    assert (out / "sweep.png").stat().st_size > 10_000
     alone = subprocess.run(SWEEP + ["stand", "--seed", "1", "--duration", "1.5", "--out", str(tmp_path / "one"),
                                     "--no-progress"], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert alone.returncode == 0, alone.stderr[-2000:]

@@ -13,7 +13,7 @@ Axes, crossed with each other:
   --variant='FLAGS'   extra `hurohil run` flags for a variant, as one string after `=` (repeatable),
                       e.g. --variant= --variant='--no-compensation' --variant='--mass-scale 1.1'
 Writes DIR/sweep.json (every point's axes, exit code and metrics.json) and DIR/sweep.csv (one row a
-point, the table's columns), prints the table. Ctrl-C stops the point that runs (its trace stays
+point, the table's columns), prints the table; --plot METRIC draws DIR/sweep.png. Ctrl-C stops the point that runs (its trace stays
 readable) and keeps what is done. Exit 0 when every point ran, 1 when one failed.
 """
 from __future__ import annotations
@@ -103,6 +103,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a new one under ./runs/)")
     p.add_argument("--plots", action="store_true", help="write each point's PNG plots too (slower)")
+    p.add_argument("--plot", dest="plot_metrics", action="append", default=[], metavar="KEY",
+                   help="sweep.png: this metric against the first swept axis, a line per other combination "
+                        "(repeatable, e.g. --plot zmp_x_err_rms_mm --plot fell)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="points run at once (default 1: each run already keeps two cores busy); lockstep "
                         "points give the same results at any N")
@@ -252,6 +255,8 @@ def main(args: argparse.Namespace) -> int:
                                                 "interrupted": interrupted}, indent=2, default=str))
     _write_csv(out / "sweep.csv", rows, metrics_keys)
     _print_table(args.scenario, rows, metrics_keys)
+    if args.plot_metrics and rows:
+        print(f"plot: {plot_sweep(out / 'sweep.png', args.scenario, rows, args.plot_metrics)}")
     if interrupted:
         print(f"interrupted after {len(rows)} of {len(points)} points; what ran is in {out}", file=sys.stderr)
         return 130
@@ -302,3 +307,40 @@ def _print_table(scenario: str, rows: list[dict[str, Any]], metrics_keys: list[s
             vals = [f"exit {r['returncode']}"] + ["-"] * (len(metrics_keys) - 1)
         t.add_row(*(_short(_cell(r, c)) for c in cols), *vals)
     Console().print(t)
+
+
+def plot_sweep(path: Path, scenario: str, rows: list[dict[str, Any]], metrics: list[str]) -> Path:
+    """Each metric against the first axis that varies; one line per combination of the others.
+
+    A point without the metric (its run failed, or the metric is not judged there) is a gap;
+    booleans (fell) plot as 0/1."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    axes_cols = _axes(rows)
+    x_col, others = (axes_cols[0], axes_cols[1:]) if axes_cols else ("point", [])
+    fig, axs = plt.subplots(len(metrics), 1, figsize=(8, 2.6 * len(metrics) + 0.6), sharex=True, squeeze=False)
+    lines: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        lines.setdefault(", ".join(f"{c}={_short(_cell(r, c)) or '(none)'}" for c in others) or scenario,
+                         []).append(r)
+    numeric_x = all(isinstance(_cell(r, x_col), (int, float)) for r in rows) and x_col != "point"
+    labels = list(dict.fromkeys(_short(_cell(r, x_col)) for r in rows))
+    for ax, key in zip(axs[:, 0], metrics):
+        for label, pts in lines.items():
+            xs = [(_cell(r, x_col) if numeric_x else labels.index(_short(_cell(r, x_col)))) for r in pts]
+            ys = [float(v) if isinstance(v, (int, float)) else float("nan") for v in (_cell(r, key) for r in pts)]
+            ax.plot(xs, ys, "o-" if numeric_x else "o", label=label)   # categories are not a line
+        ax.set_ylabel(key.replace("_", " "), fontsize=8)
+        ax.grid(alpha=0.3)
+    if not numeric_x:
+        axs[-1, 0].set_xticks(range(len(labels)), [lab or "(none)" for lab in labels], rotation=20, fontsize=7)
+    axs[-1, 0].set_xlabel(x_col)
+    if len(lines) > 1:
+        axs[0, 0].legend(fontsize=7)
+    fig.suptitle(f"hurohil sweep {scenario}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
