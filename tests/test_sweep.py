@@ -57,7 +57,7 @@ def test_a_sweep_over_seeds_runs_each_point_and_tabulates_them(tmp_path):
     """Two points at once (--jobs 2), then one of them alone: lockstep gives it the same metrics."""
     out = tmp_path / "sw"
     proc = subprocess.run(SWEEP + ["stand", "--seed", "0,1", "--duration", "1.5", "--out", str(out), "--no-progress",
-                                   "--jobs", "2", "--plot", "zmp_fsr_vs_truth_rms_mm"],
+                                   "--jobs", "2", "--plot", "zmp_fsr_vs_truth_rms_mm", "--plot", "no_such_metric"],
                           cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     swept = json.loads((out / "sweep.json").read_text())
@@ -71,7 +71,8 @@ def test_a_sweep_over_seeds_runs_each_point_and_tabulates_them(tmp_path):
     assert [r["seed"] for r in rows] == ["0", "1"]
     assert [float(r["zmp_fsr_vs_truth_rms_mm"]) for r in rows] == pytest.approx(fsr)
     assert "hurohil sweep stand: 2 points" in proc.stdout
-    assert (out / "sweep.png").stat().st_size > 10_000
+    assert (out / "sweep.png").stat().st_size > 10_000                  # the known metric, drawn
+    assert "no point has no_such_metric in its metrics.json" in proc.stderr
     alone = subprocess.run(SWEEP + ["stand", "--seed", "1", "--duration", "1.5", "--out", str(tmp_path / "one"),
                                     "--no-progress"], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert alone.returncode == 0, alone.stderr[-2000:]

@@ -249,6 +249,15 @@ def main(args: argparse.Namespace) -> int:
         if progress is not None:
             progress.stop()
     rows = [by_index[i] for i in sorted(by_index)]
+    known = {k for r in rows for k in (r["metrics"] or {})}
+    unknown = [k for k in dict.fromkeys(args.metrics + args.plot_metrics) if k not in known]
+    if unknown and known:   # a typo costs one line here, not the sweep
+        numeric = sorted(k for k in known if any(isinstance((r["metrics"] or {}).get(k), (int, float))
+                                                 for r in rows))
+        print(f"hurohil sweep: no point has {', '.join(unknown)} in its metrics.json; it has e.g. "
+              f"{', '.join(numeric[:14])}", file=sys.stderr)
+        args.metrics = [k for k in args.metrics if k in known]
+        args.plot_metrics = [k for k in args.plot_metrics if k in known]
     metrics_keys = args.metrics or [k for k in DEFAULT_METRICS
                                     if any((r["metrics"] or {}).get(k) is not None for r in rows)]
     (out / "sweep.json").write_text(json.dumps({"scenario": args.scenario, "points": rows,
