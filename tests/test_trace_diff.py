@@ -72,6 +72,17 @@ def test_a_tolerance_takes_small_differences_and_still_reports_them():
     assert not diff(a, b, CODEC, atol=d / 2).same
 
 
+def test_a_tick_window_compares_the_common_part_of_runs_of_different_lengths():
+    a = _frames()                                           # 100 ticks
+    b = list(lockstep_frames(0.05, codec=CODEC))             # its first 50
+    assert not diff(a, b, CODEC).same
+    res = diff(a, b, CODEC, stamps=True, ticks=(None, 50))
+    assert res.same and res.compared == len(b)
+    mid = diff(a, b, CODEC, ticks=(20, 50))
+    in_window = [f for f in b if 20 <= int(CODEC.decode(f)[1]["Tick"]) < 50]
+    assert mid.same and mid.compared == len(in_window) > 0
+
+
 def test_missing_extra_and_undecodable_frames_are_counted_per_side():
     a = _frames()
     b = _frames(drop=[("EncoderFeedback", 0.05)])

@@ -391,7 +391,11 @@ def _diff(args: argparse.Namespace) -> int:
     starts = [_start(src, db, args.start_at) for src in sources]
     if not args.atol >= 0:
         raise UserError(f"--atol must be >= 0, got {args.atol}")
-    res = diff(starts[0][0], starts[1][0], codec, ignore=args.ignore or [], stamps=args.stamps, atol=args.atol)
+    window = tuple(None if s is None else int(round(s * 1000)) for s in (args.since, args.until))
+    if None not in window and window[1] <= window[0]:
+        raise UserError(f"--until {args.until:g} must come after --from {args.since:g}")
+    res = diff(starts[0][0], starts[1][0], codec, ignore=args.ignore or [], stamps=args.stamps, atol=args.atol,
+               ticks=window)
     for src in sources:
         if src.stop_line():
             print(f"trace diff: {src.stop_line()}", file=sys.stderr)
@@ -494,6 +498,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="also compare time stamps (to 1 us): lockstep traces are stamped in simulated time")
     df.add_argument("--ignore", action="append", metavar="MSG[.SIG]",
                     help="a message or one signal not to compare (repeatable)")
+    df.add_argument("--from", dest="since", type=float, default=None, metavar="S",
+                    help="compare frames from this simulated time on (their Tick, ms in hsrv.dbc)")
+    df.add_argument("--until", type=float, default=None, metavar="S",
+                    help="compare frames before this simulated time: e.g. the common part of a 1 s and a 4 s run")
     df.add_argument("--atol", type=float, default=0.0, metavar="X",
                     help="signals within X of each other (physical units) count as the same (default 0: "
                          "bit for bit, what lockstep gives); the largest differences are reported either way")

@@ -90,22 +90,30 @@ def _decoded(frames: Iterable[can.Message], codec, side: _Side):
 
 
 def diff(frames_a: Iterable[can.Message], frames_b: Iterable[can.Message], codec, *,
-         ignore: Iterable[str] = (), stamps: bool = False, atol: float = 0.0) -> DiffResult:
+         ignore: Iterable[str] = (), stamps: bool = False, atol: float = 0.0,
+         ticks: tuple[int | None, int | None] = (None, None)) -> DiffResult:
     """Compare two recordings (each from its first SimTick on: the caller's start_at).
 
     `ignore` holds message names ("PlantStatus") or signals ("Pc104Status.LoopTimeP99"); `atol`
-    is the largest |difference| of a signal's physical value still counted the same (0: equal)."""
+    is the largest |difference| of a signal's physical value still counted the same (0: equal);
+    `ticks` = (first, end): only frames whose Tick is in [first, end) (None: open), e.g. the
+    common part of two runs of different lengths. Frames without a Tick are always compared."""
     ignore = set(ignore)
     skip_msgs = {i for i in ignore if "." not in i}
     skip_sigs = {tuple(i.split(".", 1)) for i in ignore if "." in i}
+    lo, hi = ticks
+
+    def wanted(name: str, tick: int) -> bool:
+        return name not in skip_msgs and (tick < 0 or ((lo is None or tick >= lo) and (hi is None or tick < hi)))
+
     a, b = _Side(), _Side()
     for key, stamp, values in _decoded(frames_a, codec, a):
-        if key[0] not in skip_msgs:
+        if wanted(key[0], key[1]):
             a.frames[key] = (stamp, values)
     res = DiffResult()
     for key, stamp, values in _decoded(frames_b, codec, b):
         name, tick, _n = key
-        if name in skip_msgs:
+        if not wanted(name, tick):
             continue
         theirs = a.frames.pop(key, None)
         if theirs is None:
