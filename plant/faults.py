@@ -119,8 +119,8 @@ class FaultPlan:
         idx = self._out.get(frame.arbitration_id)
         if idx is None:
             return frame
-        for j in idx:   # a lag fault remembers the readings before its window too
-            if self.faults[j].kind == "lag":
+        for j in idx:   # a lag fault remembers the readings before its window too, none after it
+            if self.faults[j].kind == "lag" and tick < self.faults[j].end_tick:
                 self._remember(j, frame)
         i = self._acting(idx, tick)
         if i is None:

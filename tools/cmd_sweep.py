@@ -204,10 +204,9 @@ def _sweep(scenario: str, points: list[Point], out: Path, args: argparse.Namespa
 
 
 def _metrics(run_dir: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads((run_dir / "metrics.json").read_text())
-    except (OSError, ValueError):
-        return None
+    """The point's metrics.json, None where its run wrote none."""
+    from tools.run_job import read_json
+    return read_json(run_dir / "metrics.json") or None
 
 
 def main(args: argparse.Namespace) -> int:

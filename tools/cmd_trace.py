@@ -387,13 +387,13 @@ def _diff(args: argparse.Namespace) -> int:
             raise UserError(f"--ignore {name}: no message {msg!r} in the DBC") from None
         if sig and sig not in {s.name for s in m.signals}:
             raise UserError(f"--ignore {name}: {msg} has no signal {sig!r}")
-    sources = [TraceSource(p) for p in paths]
-    starts = [_start(src, db, args.start_at) for src in sources]
     if not args.atol >= 0:
         raise UserError(f"--atol must be >= 0, got {args.atol}")
     window = tuple(None if s is None else int(round(s * 1000)) for s in (args.since, args.until))
     if None not in window and window[1] <= window[0]:
         raise UserError(f"--until {args.until:g} must come after --from {args.since:g}")
+    sources = [TraceSource(p) for p in paths]
+    starts = [_start(src, db, args.start_at) for src in sources]
     res = diff(starts[0][0], starts[1][0], codec, ignore=args.ignore or [], stamps=args.stamps, atol=args.atol,
                ticks=window)
     for src in sources:

@@ -13,6 +13,7 @@ import gzip
 import importlib.util
 import itertools
 import pathlib
+import sys
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
@@ -56,11 +57,11 @@ class ReadProgress:
     It appears only after PROGRESS_AFTER_S, and only on a terminal (pipes and CI logs stay clean)."""
 
     def __init__(self, path: pathlib.Path, enabled: bool | None = None) -> None:
-        import sys
         self.path = path
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self.t0 = time.monotonic()
         self.size = path.stat().st_size
+        self.gzipped = _suffix(path)[1]       # the reader's position is then in the unpacked stream
         self._bar = None
         self._task = None
 
@@ -69,7 +70,7 @@ class ReadProgress:
             return
         f = getattr(reader, "file", None)
         try:
-            pos = f.tell() if f is not None and not _suffix(self.path)[1] else None
+            pos = f.tell() if f is not None and not self.gzipped else None
         except (OSError, ValueError):
             pos = None
         if self._bar is None:
