@@ -27,6 +27,12 @@ minutes apart: plant 479, PC104 278, Atmega 64, recorder 66 = 886 us (1.98x) and
 = 1091 us (1.59x), 87 % of the 2 CPUs both times: the stack is bound by the machine, and 3x would
 leave 667 us for all four. The same code's CPU per tick moved 1.5x between the two (in-process 324 ->
 503 us): on this host CPU time depends on the neighbours too, so only ratios within a run count.
+The firmware is not the critical path: with both nodes in one process (the Atmega's 20 ms task run
+by the PC104's loop after each tick, on its own bus object; a trial, 2026-12-14 night, not kept) the
+firmware's CPU fell ~40 us per simulated ms and the trace was identical, but the stack's speed did
+not move (`stand` 4 s, 6 interleaved pairs: median 1.53x against 1.56x for two processes). The plant
+steps while the PC104 computes (the one-tick delay), and its serial tick (physics step p50 ~320 us
+in the stack, tick p50 ~470) sets the pace; the plant alone is the ceiling printed third.
 """
 from __future__ import annotations
 
