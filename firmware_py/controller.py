@@ -44,6 +44,9 @@ class Controller(Protocol):
     """A 1 ms controller of the PC104."""
 
     name: str
+    # feedback kinds (DBC message names) whose loss the controller rides through, holding what
+    # depends on them (sensors.stale says which are stale); any other stale kind: SAFE mode
+    runs_without: frozenset[str]
 
     def update(self, sensors: Sensors) -> Command: ...
 

@@ -121,6 +121,8 @@ class HuroSotController:
     """Controller protocol of firmware_py.controller for seed 000."""
 
     name = "hurosot"
+    # the IMU is not read; without FSRs the ZMP compensation holds its angles (pc104.py module doc)
+    runs_without = frozenset({"FsrFeedback", "ImuFeedback"})
 
     def __init__(self, options: HuroSotOptions = HuroSotOptions(), model: RobotModel | None = None) -> None:
         self.opt = options
@@ -211,7 +213,9 @@ class HuroSotController:
             q_des = [(1 - ramp_a) * q0 + ramp_a * q for q0, q in zip(self.q_start.tolist(), q_des)]
         zx, zy, zmp_valid, fL, fR, pad_forces, _, _ = self.fsr.estimate_fast(s.fsr_counts, s.leg_q)
         force = fL + fR
-        if phase == "calibrate":
+        fsr_fresh = "FsrFeedback" not in s.stale
+        zmp_valid = zmp_valid and fsr_fresh     # a stale ZMP neither drives nor shows as measured
+        if phase == "calibrate" and fsr_fresh:
             self._calib.append(s.fsr_counts.copy())
             if len(self._calib) * 1e-3 >= self.opt.calib_s:
                 self.fsr.calibrate(np.array(self._calib))
@@ -246,7 +250,7 @@ class HuroSotController:
         if self._resume is not None:
             q_des = self._bumpless(s, q_des)
         duty = self.pid.update_list(q_des, s.leg_q.tolist(), tau_ff)
-        meas = (zx, zy)                    # nan, nan when not valid
+        meas = (zx, zy) if zmp_valid else (math.nan, math.nan)
         yaw = float(plan.yaw_moment[i]) if phase == "run" else 0.0
         tel = {"ZmpDesX": zdx, "ZmpDesY": zdy,
                "CompPitch": self.comp_x.theta, "CompRoll": self.comp_y.theta,

@@ -118,6 +118,7 @@ class IfpcPc104Controller:
     """Controller protocol (firmware_py.controller) running the IFPC of seed 001."""
 
     name = "ifpc"
+    runs_without = frozenset({"ImuFeedback"})   # not read; the FSR forces are (SAFE without them)
 
     def __init__(self, options: IfpcOptions | None = None, robot: RobotModel | None = None,
                  model: IfpcModel | None = None) -> None:

@@ -12,13 +12,23 @@ reach the plant before it steps tick k+1); a free-running 1 ms clock of its own 
 the plant's and count phase slips as misses (measured: ~45 % "missing" + "duplicated" periods with
 nothing late). If SimTick stops, the feedback timeout and the stale rule take over.
 
-Stale feedback: when the newest encoder, FSR or IMU frame is ``stale_periods`` (5) periods old the
-node enters SAFE mode: the controller's safe command (HuroSot and IFPC: the H-bridges brake, duty
-0 with the bridges enabled; the upper body holds), Pc104Status.Mode = SAFE with the stale flags.
-It returns to RUN by itself when fresh feedback comes back, without a kick (the speed estimate
-restarts, HuroSot's joint targets blend back in 50 ms). Braking rather than opening the bridges,
-measured on `stand` with the encoder frames dropped (plant/faults.py): 20 ms, ZMP error RMS over
-the next 3 s 4.1 -> 2.5 mm; 50 ms, fell at 3.16 s -> stands (5.6 mm); 100 ms falls either way.
+Stale feedback: a feedback kind is stale when its newest frame is ``stale_periods`` (5) periods
+old, or when its readings have not changed for FROZEN_FRAMES (20) frames in a row (a board stuck
+on one reading keeps sending on time with a fresh Tick; only FSR and IMU frames are watched for
+that, since their ADC and gyro noise never repeats 20 times, while encoder counts legitimately
+hold still on a robot that stands still). Pc104Status carries the stale flags. What the node does
+depends on what the controller can run without (``Controller.runs_without``):
+- a kind the controller needs (the encoders, always): SAFE mode, the controller's safe command
+  (HuroSot and IFPC: the H-bridges brake, duty 0 with the bridges enabled; the upper body holds),
+  Pc104Status.Mode = SAFE. It returns to RUN by itself when fresh feedback comes back, without a
+  kick (the speed estimate restarts, HuroSot's joint targets blend back in 50 ms). Braking rather
+  than opening the bridges, measured on `stand` with the encoder frames dropped
+  (plant/faults.py): 20 ms, ZMP error RMS over the next 3 s 4.1 -> 2.5 mm; 50 ms, fell at
+  3.16 s -> stands (5.6 mm); 100 ms falls either way.
+- a kind it runs without: Mode stays RUN and the controller holds what depends on it (HuroSot
+  holds its ZMP compensation while the FSRs are stale, and does not read the IMU at all). Before,
+  every stale kind meant SAFE, and on the tilt-board 0.5 s without IMU frames, a sensor HuroSot
+  does not use, braked the legs and the robot fell at 3.58 s (the same with FSR frames).
 The plant's watchdog, not this node, is what protects the hardware when the PC104 itself dies.
 """
 from __future__ import annotations
@@ -47,6 +57,7 @@ UPPER_PERIOD_TICKS = 20
 STATUS_PERIOD_TICKS = 10
 _IMU_SIGNALS = ["GyroX", "GyroY", "GyroZ", "AccX", "AccY", "AccZ"]
 STATUS_PHASE_TICKS = 5      # status/telemetry at ticks 5, 15, ...: off the 20 ms ticks (bus load offset)
+FROZEN_FRAMES = 20          # frames in a row with the same readings: the board is stuck (module doc)
 
 
 class Pc104Node:
@@ -85,6 +96,12 @@ class Pc104Node:
         self._get_pos = operator.itemgetter(*self._pos)
         self._get_fsr = operator.itemgetter(*self._fsr)
         self._get_imu = operator.itemgetter(*_IMU_SIGNALS)
+        # readings watched for a stuck board: name -> [getter, last readings, repeats]
+        self._frozen_watch: dict[str, list[Any]] = {"FsrFeedback": [self._get_fsr, None, 0],
+                                                    "ImuFeedback": [self._get_imu, None, 0]}
+        self.frozen_frames = {n: 0 for n in self._frozen_watch}   # frames received while stuck
+        self.runs_without = frozenset(getattr(controller, "runs_without", ()))
+        self.stale_ticks = {n: 0 for n in FEEDBACK}               # ticks computed with each kind stale
         # the frames of every tick, decoded by the codec's generated decoder without its general
         # dispatch (frame id -> (name, decoder, payload length)); anything unusual takes codec.decode
         self._fast_rx: dict[int, tuple[str, Any, int]] = {}
@@ -127,6 +144,14 @@ class Pc104Node:
             prev = self.latest.get(name)
             if prev is None or tick >= prev[0]:
                 self.latest[name] = (tick, values)
+                watch = self._frozen_watch.get(name)
+                if watch is not None:
+                    readings = watch[0](values)
+                    watch[2] = watch[2] + 1 if readings == watch[1] else 0
+                    watch[1] = readings
+                    if watch[2] >= FROZEN_FRAMES:    # stuck: the frame is not fresh feedback
+                        self.frozen_frames[name] += 1
+                        return name
                 self.updated_at[name] = self._period
         return name
 
@@ -160,7 +185,10 @@ class Pc104Node:
         """Compute and send the answer for one period; `fb_tick` is the feedback tick echoed."""
         sensors = self._sensors(fb_tick, t)
         self.timer.start()
-        if sensors.stale:
+        needed = [n for n in sensors.stale if n not in self.runs_without]
+        for n in sensors.stale:
+            self.stale_ticks[n] += 1
+        if needed:
             if self.node_mode != MODE_SAFE:
                 log.warning("tick %d: stale feedback %s -> SAFE mode", tick, ", ".join(sensors.stale))
             self.node_mode = MODE_SAFE
@@ -356,6 +384,7 @@ class Pc104Node:
                              "ticks": self.ticks_computed, "last_tick": self.last_tick,
                              "deadline_misses": self.deadline_misses,
                              "feedback_timeouts": self.feedback_timeouts,
+                             "stale_ticks": dict(self.stale_ticks), "frozen_frames": dict(self.frozen_frames),
                              **loop_summary(self.codec, self.timer, self.stop)}
         return s
 

@@ -8,8 +8,8 @@ same way every time. A fault names a DBC message and a window of simulated time:
     drop:MESSAGE@T0-T1      the plant does not send MESSAGE (a frame it sends) for ticks in [T0, T1) s
     corrupt:MESSAGE@T0-T1   it sends MESSAGE one byte short: a malformed frame for every receiver
     freeze:MESSAGE@T0-T1    it sends MESSAGE on time with a fresh Tick but the other signals as they
-                            were at T0: a sensor board stuck on one reading, which no staleness
-                            check sees
+                            were at T0: a sensor board stuck on one reading, which no
+                            frame-age check sees (the PC104 spots stuck FSR and IMU readings)
     lose:MESSAGE@T0-T1      it discards MESSAGE (a frame it receives) as if the wire had lost it
     lag:MESSAGE@T0-T1+D     it sends MESSAGE on time with a fresh Tick but the readings of D s
                             earlier: a sensor with D of latency (a filter, a slow ADC, a gateway),

@@ -17,7 +17,7 @@ from bus.codec import Codec, signal_names
 from bus.spec import BusSpec, open_bus
 from firmware_py.atmega import AtmegaNode
 from firmware_py.controller import Command, Sensors
-from firmware_py.pc104 import MODE_RUN, MODE_SAFE, Pc104Node
+from firmware_py.pc104 import FROZEN_FRAMES, MODE_RUN, MODE_SAFE, Pc104Node
 
 CODEC = Codec()
 POS = signal_names(CODEC, "EncoderFeedback", "Pos")
@@ -44,12 +44,14 @@ class LinearConverter:
         return 1500.0 + 600.0 * targets, targets
 
 
-def _feedback(plant: can.BusABC, k: int, q: float, fsr: bool = True) -> None:
+def _feedback(plant: can.BusABC, k: int, q: float, fsr: bool = True, stuck: bool = False) -> None:
+    """Feedback k; the FSR and IMU readings wobble as real ones do (noise), unless `stuck`."""
+    wobble = 5 if stuck else k % 3
     plant.send(CODEC.encode("SimTick", {"Tick": k, "Mode": 0}))
     plant.send(CODEC.encode("EncoderFeedback", {"Tick": k, **{n: q for n in POS}}))
     if fsr:
-        plant.send(CODEC.encode("FsrFeedback", {"Tick": k, **{n: 300 for n in FSR}}))
-    plant.send(CODEC.encode("ImuFeedback", {"Tick": k, "GyroX": 0, "GyroY": 0, "GyroZ": 0,
+        plant.send(CODEC.encode("FsrFeedback", {"Tick": k, **{n: 300 + wobble for n in FSR}}))
+    plant.send(CODEC.encode("ImuFeedback", {"Tick": k, "GyroX": 0, "GyroY": 0, "GyroZ": 0.01 * wobble,
                                             "AccX": 0, "AccY": 0, "AccZ": 9.81}))
 
 
@@ -126,6 +128,57 @@ def test_pc104_goes_safe_on_stale_fsr_and_recovers(pc104):
         got = _collect(plant, "Pc104Status" if k % 10 == 5 else "DcMotorCmd", k)
     assert got["DcMotorCmd"]["Enable"] == 1 and node.node_mode == MODE_RUN
     assert got["Pc104Status"]["StaleFsr"] == 0
+
+
+def test_pc104_takes_a_board_stuck_on_one_reading_for_stale(pc104):
+    """Frames on time with fresh Ticks but the same FSR and IMU readings: stale after FROZEN_FRAMES
+    repeats plus the stale periods; fresh readings end it at once."""
+    node, plant = pc104
+    modes = []
+    for k in range(FROZEN_FRAMES + 10):
+        _feedback(plant, k, q=0.0, stuck=True)
+        modes.append(_collect(plant, "DcMotorCmd", k)["DcMotorCmd"]["Enable"])
+    first_safe = modes.index(0)
+    assert FROZEN_FRAMES + 4 <= first_safe <= FROZEN_FRAMES + 6 and node.node_mode == MODE_SAFE
+    assert node.deadline_misses == 0                      # the frames came: nothing timed out
+    k = FROZEN_FRAMES + 10
+    _feedback(plant, k, q=0.0)
+    assert _collect(plant, "DcMotorCmd", k)["DcMotorCmd"]["Enable"] == 1 and node.node_mode == MODE_RUN
+    s = node.summary()
+    assert s["frozen_frames"]["FsrFeedback"] == s["frozen_frames"]["ImuFeedback"] == len(modes) - FROZEN_FRAMES
+    assert s["stale_ticks"]["FsrFeedback"] == len(modes) - first_safe
+
+
+class FsrFreeController(HoldController):
+    """A controller that rides through stale FSRs (as HuroSot does, holding its compensation)."""
+
+    runs_without = frozenset({"FsrFeedback"})
+
+    def __init__(self) -> None:
+        self.stale_seen: list[tuple[str, ...]] = []
+
+    def update(self, s: Sensors) -> Command:
+        self.stale_seen.append(s.stale)
+        return super().update(s)
+
+
+def test_pc104_stays_in_run_when_only_a_kind_its_controller_runs_without_is_stale(channel):
+    bus, plant = open_bus(BusSpec(channel=channel)), open_bus(BusSpec(channel=channel))
+    ctl = FsrFreeController()
+    node = Pc104Node(bus, ctl, feedback_timeout_s=0.02, lost_plant_s=3.0)
+    for node, plant in _running(node, bus, plant, "Pc104Status"):
+        for k in range(5):
+            _feedback(plant, k, q=0.0)
+            _collect(plant, "DcMotorCmd", k)
+        for k in range(5, 16):                # FSR board silent
+            _feedback(plant, k, q=0.0, fsr=False)
+            got = _collect(plant, "Pc104Status" if k % 10 == 5 else "DcMotorCmd", k)
+            assert got["DcMotorCmd"]["Enable"] == 1
+        assert got["Pc104Status"]["StaleFsr"] == 1 and got["Pc104Status"]["Mode"] == MODE_RUN
+        assert node.node_mode == MODE_RUN and ctl.stale_seen[-1] == ("FsrFeedback",)
+        k = 16
+        _feedback(plant, k, q=0.2, fsr=False)          # the legs still answer the encoders
+        assert _collect(plant, "DcMotorCmd", k)["DcMotorCmd"]["DutyLHipYaw"] == pytest.approx(-0.4, abs=1e-3)
 
 
 def test_pc104_does_not_time_out_on_feedback_queued_while_it_was_descheduled(pc104):

@@ -67,8 +67,8 @@ def test_plan_drops_garbles_and_loses_only_inside_its_windows():
     assert [f["frames"] for f in plan.summary()] == [2, 1, 2]
 
 
-FAULTS = ("drop:EncoderFeedback@0.3-0.32", "lose:DcMotorCmd@0.6-0.61", "corrupt:FsrFeedback@0.9-0.901",
-          "lag:ImuFeedback@1-1.1+0.003")
+FAULTS = ("drop:EncoderFeedback@0.3-0.32", "freeze:FsrFeedback@0.4-0.5", "lose:DcMotorCmd@0.6-0.61",
+          "corrupt:FsrFeedback@0.9-0.901", "lag:ImuFeedback@1-1.1+0.003")
 
 
 @pytest.fixture(scope="module")
@@ -81,11 +81,16 @@ def fault_runs(tmp_path_factory, hurohil_run) -> tuple[Path, dict, Path, dict]:
 @pytest.mark.slow
 def test_faults_over_the_bus_reach_the_firmware_and_the_watchdogs(fault_runs):
     out, m, _b, _mb = fault_runs
-    assert m["faults"] == {"drop:EncoderFeedback@0.3-0.32": 20, "lose:DcMotorCmd@0.6-0.61": 10,
-                           "corrupt:FsrFeedback@0.9-0.901": 1, "lag:ImuFeedback@1-1.1+0.003": 100}
+    assert m["faults"] == {"drop:EncoderFeedback@0.3-0.32": 20, "freeze:FsrFeedback@0.4-0.5": 100,
+                           "lose:DcMotorCmd@0.6-0.61": 10, "corrupt:FsrFeedback@0.9-0.901": 1,
+                           "lag:ImuFeedback@1-1.1+0.003": 100}
     r = m["fault_response"]
-    # 20 ticks without encoders: stale from the 5th, SAFE until fresh feedback is back
+    # 20 ticks without encoders: stale from the 5th, SAFE until fresh feedback is back; the stuck
+    # FSR board: stale from its 21st repeated reading plus the 5 stale periods, and no SAFE, since
+    # HuroSot holds its compensation without FSRs (firmware_py/pc104.py)
     assert 10 <= r["pc104_safe_ms"] <= 20 and r["pc104_feedback_timeouts"] == 21   # 20 encoder + 1 FSR
+    assert 10 <= r["pc104_stale_ms"]["EncoderFeedback"] <= 20
+    assert 70 <= r["pc104_stale_ms"]["FsrFeedback"] <= 80 and r["pc104_stale_ms"]["ImuFeedback"] == 0
     assert r["dc_watchdog_trips"] == 1 and r["dc_watchdog_recoveries"] == 1
     assert m["deadline_misses"]["DcMotorCmd"] == 10
     assert m["frames"]["malformed"] == 1                     # the PC104 counted the garbled FSR frame
@@ -99,12 +104,17 @@ def test_faults_over_the_bus_reach_the_firmware_and_the_watchdogs(fault_runs):
     assert np.all(plant["dc_duty"][applied] == 0) and np.all(plant["dc_enable"][applied])
     # the lagged IMU frames on the bus: Tick k, the gyro the plant read at k - 3 (to the DBC's 0.001)
     codec = Codec()
-    sent = {}
+    sent, status = {}, {}
+    imu_id, status_id = codec.message("ImuFeedback").frame_id, codec.message("Pc104Status").frame_id
     with can.LogReader(str(out / "run" / "trace.blf")) as reader:
         for frame in reader:
-            got = codec.decode(frame) if frame.arbitration_id == codec.message("ImuFeedback").frame_id else None
-            if got is not None:
+            got = codec.decode(frame) if frame.arbitration_id in (imu_id, status_id) else None
+            if got is not None and got[0] == "ImuFeedback":
                 sent[int(got[1]["Tick"])] = [got[1][s] for s in ("GyroX", "GyroY", "GyroZ")]
+            elif got is not None:
+                status[int(got[1]["Tick"])] = (int(got[1]["Mode"]), int(got[1]["StaleFsr"]))
+    # the stuck FSR board in the status frames: flagged stale from ~26 ms into the freeze, in RUN
+    assert status[415] == (1, 0) and status[435] == status[495] == (1, 1) and status[525] == (1, 0)
     row = {int(k): i for i, k in enumerate(plant["tick"])}
     for k, back in ((999, 0), (1000, 3), (1099, 3), (1100, 0)):
         assert np.allclose(sent[k], plant["gyro"][row[k - back]], atol=6e-4), k

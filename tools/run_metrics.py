@@ -250,6 +250,8 @@ def compute_metrics(out: Path, *, scenario: str, controller: str, mode: str, com
         safe = int(np.count_nonzero(np.asarray(fw["mode"]) == PC104_MODE_SAFE)) if fw is not None and "mode" in fw else None
         m["fault_response"] = {
             "pc104_safe_ms": safe, "pc104_feedback_timeouts": int(s104.get("feedback_timeouts", 0)),
+            # ticks computed with each feedback kind stale (missing, or a board stuck on one reading)
+            "pc104_stale_ms": s104.get("stale_ticks"),
             "dc_watchdog_trips": int(dc.get("trips", 0)), "dc_watchdog_recoveries": int(dc.get("recoveries", 0)),
             "servo_watchdog_trips": int(sv.get("trips", 0)), "servo_watchdog_recoveries": int(sv.get("recoveries", 0))}
     # where a run's CPU goes, per 1 ms tick and process (loops only, start-up excluded)
