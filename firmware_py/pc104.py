@@ -2,7 +2,8 @@
 
 Lockstep: the node's clock follows SimTick; tick k is computed once EncoderFeedback, FsrFeedback
 and ImuFeedback stamped k have all arrived (or, if one never comes, after ``feedback_timeout_s``
-of wall time, with the last values: a lost frame costs a counted fault, not a hang). The answer is
+of wall time, with the last values: a lost frame costs a counted fault, not a hang; a kind that
+sent nothing for the stale periods is not waited for again until it sends again). The answer is
 DcMotorCmd(Tick=k); every 20th tick UpperBodyTarget(Tick=k) for the Atmega; every 10th tick
 (k % 10 == 5) Pc104Telemetry and Pc104Status.
 
@@ -86,6 +87,7 @@ class Pc104Node:
         self._target = [n for n in signal_names(self.codec, "UpperBodyTarget", "Target")]
         self.latest: dict[str, tuple[int, dict[str, float]]] = {}
         self.updated_at: dict[str, int] = {}   # own period index at which each feedback last changed
+        self.arrived_at: dict[str, int] = {}   # ... and last came at all (fresh or stuck readings)
         self._period = 0
         self.node_mode = MODE_INIT
         self.deadline_misses = 0
@@ -144,6 +146,7 @@ class Pc104Node:
             prev = self.latest.get(name)
             if prev is None or tick >= prev[0]:
                 self.latest[name] = (tick, values)
+                self.arrived_at[name] = self._period
                 watch = self._frozen_watch.get(name)
                 if watch is not None:
                     readings = watch[0](values)
@@ -358,8 +361,8 @@ class Pc104Node:
                     self._handle(frame)  # feedback is stored; bad frames are counted
             if pending is not None:
                 e, f, i = latest.get(enc_n), latest.get(fsr_n), latest.get(imu_n)
-                if e is not None and f is not None and i is not None and \
-                        e[0] >= pending and f[0] >= pending and i[0] >= pending:
+                if (e is not None and f is not None and i is not None and
+                        e[0] >= pending and f[0] >= pending and i[0] >= pending) or self._arrived_but_gone(pending):
                     self._complete(pending, clock, timed_out=False)
                     pending = None
                 elif frame is None and monotonic() - pending_since > self.feedback_timeout_s:
@@ -372,6 +375,24 @@ class Pc104Node:
             if frame is None and monotonic() - last_frame_wall > self.lost_plant_s:
                 log.warning("no frame for %.1f s: plant gone, stopping", self.lost_plant_s)
                 self.stop.set("plant silent")
+
+    def _arrived_but_gone(self, k: int) -> bool:
+        """Tick k's feedback is in, but for kinds gone quiet (no frame at all for the stale
+        periods), which are not waited for again until they send again, as the plant does not
+        wait for an absent node. Without this every tick of a dropout cost the feedback timeout
+        (50 ms of wall clock in lockstep, a late answer in real time). Deterministic: which
+        kinds are gone follows the ticks, and one sender's frames arrive in order, so a kind
+        that comes back at tick j is seen at the same tick in every run."""
+        u, latest, lim = self.arrived_at, self.latest, self.stale_periods
+        gone = 0
+        for n in FEEDBACK:
+            got = latest.get(n)
+            if got is not None and got[0] >= k:
+                continue
+            if n not in u or self._period - u[n] < lim:
+                return False          # expected: wait for it (or its timeout)
+            gone += 1
+        return gone < len(FEEDBACK)   # something of tick k came
 
     def _complete(self, k: int, clock: LockstepClock, timed_out: bool) -> None:
         if timed_out:

@@ -118,11 +118,12 @@ def test_pc104_goes_safe_on_stale_fsr_and_recovers(pc104):
         _feedback(plant, k, q=0.0)
         _collect(plant, "DcMotorCmd", k)
     modes = []
-    for k in range(5, 15):                     # FSR board silent: every tick times out
+    for k in range(5, 15):                     # FSR board silent: ticks time out until it is gone
         _feedback(plant, k, q=0.0, fsr=False)
         modes.append(_collect(plant, "DcMotorCmd", k)["DcMotorCmd"]["Enable"])
     assert modes[:4] == [1, 1, 1, 1] and modes[-1] == 0       # SAFE after 5 stale periods
-    assert node.node_mode == MODE_SAFE and node.feedback_timeouts >= 10
+    # 4 ticks waited for it; from the 5th it is not waited for again until it sends again
+    assert node.node_mode == MODE_SAFE and node.feedback_timeouts == node.deadline_misses == 4
     for k in range(15, 26):
         _feedback(plant, k, q=0.0)
         got = _collect(plant, "Pc104Status" if k % 10 == 5 else "DcMotorCmd", k)

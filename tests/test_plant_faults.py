@@ -88,7 +88,8 @@ def test_faults_over_the_bus_reach_the_firmware_and_the_watchdogs(fault_runs):
     # 20 ticks without encoders: stale from the 5th, SAFE until fresh feedback is back; the stuck
     # FSR board: stale from its 21st repeated reading plus the 5 stale periods, and no SAFE, since
     # HuroSot holds its compensation without FSRs (firmware_py/pc104.py)
-    assert 10 <= r["pc104_safe_ms"] <= 20 and r["pc104_feedback_timeouts"] == 21   # 20 encoder + 1 FSR
+    # timeouts: the 4 encoder ticks before the board counts as gone (then not waited for) + 1 FSR
+    assert 10 <= r["pc104_safe_ms"] <= 20 and r["pc104_feedback_timeouts"] == 5
     assert 10 <= r["pc104_stale_ms"]["EncoderFeedback"] <= 20
     assert 70 <= r["pc104_stale_ms"]["FsrFeedback"] <= 80 and r["pc104_stale_ms"]["ImuFeedback"] == 0
     assert r["dc_watchdog_trips"] == 1 and r["dc_watchdog_recoveries"] == 1
