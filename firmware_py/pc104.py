@@ -19,9 +19,9 @@ on one reading keeps sending on time with a fresh Tick; only FSR and IMU frames 
 that, since their ADC and gyro noise never repeats 20 times, while encoder counts legitimately
 hold still on a robot that stands still). Pc104Status carries the stale flags. What the node does
 depends on what the controller can run without (``Controller.runs_without``):
-- a kind the controller needs (the encoders, for both controllers): SAFE mode, the controller's safe command
-  (HuroSot and IFPC: the H-bridges brake, duty 0 with the bridges enabled; the upper body holds),
-  Pc104Status.Mode = SAFE. It returns to RUN by itself when fresh feedback comes back, without a
+- a kind the controller needs (the encoders, for both controllers; IFPC's FSRs): SAFE mode, the
+  controller's safe command (HuroSot and IFPC: the H-bridges brake, duty 0 with the bridges
+  enabled; the upper body holds), Pc104Status.Mode = SAFE. It returns to RUN by itself when fresh feedback comes back, without a
   kick (the speed estimate restarts, HuroSot's joint targets blend back in 50 ms). Braking rather
   than opening the bridges, measured on `stand` with the encoder frames dropped
   (plant/faults.py): 20 ms, ZMP error RMS over the next 3 s 4.1 -> 2.5 mm; 50 ms, fell at
