@@ -58,6 +58,7 @@ class HuroSotOptions:
     velocity_ff: bool = True              # feed the plan's joint speeds forward (see update)
     swing_feedback: bool = True           # walk: swing-sole pose feedback (firmware_py.swing_feedback)
     feedforward: str = "static"           # walk: the PIDs' torque feedforward (gait.FEEDFORWARDS)
+    push_hold: bool = True                # hold the compensation through a push (PUSH_RATE_RAD_S)
 
 
 def stand_pid_gains() -> PidGains:
@@ -116,12 +117,31 @@ def hip_pendulum(model: RobotModel, leg_q: np.ndarray) -> PendulumParams:
 
 RESUME_S = 0.05    # s: the bumpless return from SAFE mode (HuroSotController._bumpless)
 
+# Push hold (not in the paper). The compensation is an integrator of the ZMP error behind a
+# 0.6 Hz filter, made for slow disturbances (the tilting board). A push on the torso drives the
+# ZMP to the toes for a few tenths of a second while the ankles stop the body; the integrator
+# leaned the upper body back into the rebound that follows, and an 8 N, 0.1 s push, which the
+# robot stands without compensation, fell it (`hurohil run push`, at 2.74 s). A push shows in
+# the IMU: the torso's pitch rate less the compensation's own lean rate (d theta/dt) reaches
+# ~1-2 rad/s, where it stays under 0.42 rad/s on the tilting board and 0.28 in a 4-step walk
+# (in-process runs). Above PUSH_RATE_RAD_S the compensation holds its angles for PUSH_HOLD_S.
+# Measured in-process (push 4 / 8 N forward; tilt-board ZMP x error RMS after the tilt): no
+# hold: falls / falls, 0.76 mm; 0.5-0.8 rad/s: stands / stands, 0.76 mm (the tilt never trips
+# it); 0.4: 3.69 mm; 1.0: falls / stands; holds of 0.2-0.8 s all stand. At 0.6 rad/s, forward
+# pushes of 2.5-8 N trip it and stand, 2 N does not trip it and stands, 10 N falls (as without
+# compensation). Over the bus the largest rates were: 8 N push 1.47, 4 N 0.67, tilt-board
+# 0.22, 20-step walk 0.28, yaw 0.29 rad/s. A backward 8 N push falls with or without
+# compensation. Without a fresh IMU the hold is off.
+PUSH_RATE_RAD_S = 0.6     # torso pitch rate not the compensation's own that trips the hold
+PUSH_HOLD_S = 0.4         # s the compensation holds after the last tripping sample
+PUSH_RATE_FILTER = 0.2    # per 1 ms tick: the lean rate's low-pass (~5 ms), as the torso follows
+
 
 class HuroSotController:
     """Controller protocol of firmware_py.controller for seed 000."""
 
     name = "hurosot"
-    # the IMU is not read; without FSRs the ZMP compensation holds its angles (pc104.py module doc)
+    # without FSRs the ZMP compensation holds its angles, without the IMU the push hold is off
     runs_without = frozenset({"FsrFeedback", "ImuFeedback"})
 
     def __init__(self, options: HuroSotOptions = HuroSotOptions(), model: RobotModel | None = None) -> None:
@@ -176,6 +196,9 @@ class HuroSotController:
                                    for p in (self.comp_x.pend, self.comp_y.pend)])
         self._reaction_xy = tuple(self._reaction.tolist())
         self._theta_hist = ((0.0, 0.0),) * 3     # (x, y) compensation angles of the last 3 periods
+        self._lean_rate = 0.0                    # rad/s: d theta_x/dt, low-passed (push hold)
+        self._hold_until = -1                    # tick until which the compensation holds (push)
+        self.push_holds = 0                      # pushes seen (holds started)
 
     # ------------------------------------------------------------------ helpers
     def _phase(self, tick: int) -> str:
@@ -221,7 +244,8 @@ class HuroSotController:
                 self.fsr.calibrate(np.array(self._calib))
                 self.calibrated = True
         zdx, zdy = plan.zmp_feet[i].tolist()
-        if phase == "run" and self.opt.compensation and zmp_valid:
+        holding = self._push_hold(s)
+        if phase == "run" and self.opt.compensation and zmp_valid and not holding:
             # the ZMP answers an upper-body swing at once with the opposite sign (the reaction of
             # its acceleration: a zero at sqrt(g / COM height) ~ 6 rad/s), so the compensator is
             # fed the static ZMP: the measured one less the reaction of its own last commands
@@ -260,9 +284,21 @@ class HuroSotController:
         log = {"zmp_meas": meas, "zmp_des": (zdx, zdy), "theta": (self.comp_x.theta, self.comp_y.theta),
                "q_des": q_des, "fsr_force": pad_forces, "yaw_planned": yaw,
                "yaw_planned_noswing": float(plan.yaw_moment_no_swing[i]) if phase == "run" else 0.0,
-               "phase_code": PHASE_CODES[phase],
+               "phase_code": PHASE_CODES[phase], "push_hold": float(holding),
                "plan_index": i, "step_index": int(plan.info["step_of"][i]) if "step_of" in plan.info else 0}
         return Command(duty=duty, upper_targets=upper, telemetry=tel, log=log)
+
+    def _push_hold(self, s: Sensors) -> bool:
+        """True while the compensation holds through a push (PUSH_RATE_RAD_S above)."""
+        if not self.opt.push_hold:
+            return False
+        x0, x1 = self._theta_hist[0][0], self._theta_hist[1][0]
+        self._lean_rate += PUSH_RATE_FILTER * ((x0 - x1) * 1e3 - self._lean_rate)
+        if "ImuFeedback" not in s.stale and abs(float(s.gyro[1]) - self._lean_rate) > PUSH_RATE_RAD_S:
+            if s.tick >= self._hold_until:
+                self.push_holds += 1
+            self._hold_until = s.tick + int(round(PUSH_HOLD_S * 1e3))
+        return s.tick < self._hold_until
 
     def _bumpless(self, s: Sensors, q_des: list[float]) -> list[float]:
         """After SAFE mode: the joint targets start where the legs are and reach the plan's in

@@ -27,7 +27,8 @@ depends on what the controller can run without (``Controller.runs_without``):
   (plant/faults.py): 20 ms, ZMP error RMS over the next 3 s 4.1 -> 2.5 mm; 50 ms, fell at
   3.16 s -> stands (5.6 mm); 100 ms falls either way.
 - a kind it runs without: Mode stays RUN and the controller holds what depends on it (HuroSot
-  holds its ZMP compensation while the FSRs are stale, and does not read the IMU at all). Before,
+  holds its ZMP compensation while the FSRs are stale; without the IMU only its push hold is
+  off). Before,
   every stale kind meant SAFE, and on the tilt-board 0.5 s without IMU frames, a sensor HuroSot
   does not use, braked the legs and the robot fell at 3.58 s (the same with FSR frames).
 The plant's watchdog, not this node, is what protects the hardware when the PC104 itself dies.

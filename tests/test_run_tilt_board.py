@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.slow
@@ -22,6 +23,12 @@ def test_compensation_holds_the_zmp_within_2mm_after_the_tilt(tilt_board_run):
     assert m["deadline_misses"]["DcMotorCmd"] == 0 and m["deadline_misses"]["ServoPulse"] == 0
     steal = m["host_steal_pct"]                        # the VM's lost CPU over the run (/proc/stat)
     assert steal is None or 0.0 <= steal <= 100.0
+
+
+def test_the_tilting_board_never_trips_the_push_hold(tilt_board_run):
+    """The push hold (firmware_py/hurosot.py) is for fast disturbances: the board must not trip it."""
+    out, _ = tilt_board_run
+    assert not np.load(out / "pc104.npz")["push_hold"].any()
 
 
 def test_without_compensation_the_error_is_five_times_larger_or_it_falls(tilt_board_run, hurohil_run, tmp_path):

@@ -37,6 +37,9 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
                    help="disable the online upper-body ZMP compensation")
     g.add_argument("--no-arm-swing", dest="arm_swing", action="store_false",
                    help="disable the yaw-moment-cancelling arm swing")
+    g.add_argument("--no-push-hold", dest="push_hold", action="store_false",
+                   help="the paper's compensation only: do not hold it through a push seen by the IMU "
+                        "(see firmware_py/hurosot.py PUSH_RATE_RAD_S)")
     g.add_argument("--feedforward", choices=FEEDFORWARDS, default="static",
                    help="walk: the joint PIDs' torque feedforward, static (gravity and the weight at the "
                         "planned ZMP, default) or dynamic (inverse dynamics of the planned motion; see "
@@ -72,6 +75,8 @@ def controller_argv(args: argparse.Namespace) -> list[str]:
         argv.append("--no-compensation")
     if not args.arm_swing:
         argv.append("--no-arm-swing")
+    if not args.push_hold:
+        argv.append("--no-push-hold")
     if args.feedforward != "static":
         argv += ["--feedforward", args.feedforward]
     if args.servo_calibration is not None:
@@ -110,7 +115,8 @@ def build_controller(args: argparse.Namespace) -> Any:
     from firmware_py.hurosot import HuroSotController, HuroSotOptions
     return HuroSotController(HuroSotOptions(motion=args.motion, steps=args.steps, zmp_x_m=args.zmp_x_mm / 1000.0,
                                             compensation=args.compensation, arm_swing=args.arm_swing,
-                                            pivot=args.pivot, feedforward=args.feedforward))
+                                            pivot=args.pivot, feedforward=args.feedforward,
+                                            push_hold=args.push_hold))
 
 
 def _paths(args: argparse.Namespace, node: str) -> tuple[str | None, str | None]:

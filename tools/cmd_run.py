@@ -39,6 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    help="baseline: no online upper-body ZMP compensation")
     p.add_argument("--no-arm-swing", dest="arm_swing", action="store_false",
                    help="baseline: no yaw-moment-cancelling arm swing")
+    p.add_argument("--no-push-hold", dest="push_hold", action="store_false",
+                   help="the paper's compensation only: no hold through a push the IMU sees (push falls)")
     p.add_argument("--feedforward", choices=FEEDFORWARDS, default="static",
                    help="walking scenarios: the joint PIDs' torque feedforward (see `hurohil firmware --help`)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="sim seconds (default: the scenario's)")
@@ -129,7 +131,8 @@ def main(args: argparse.Namespace) -> int:
         from tools.cmd_firmware import servo_calibration
         servo_calibration(calibration)   # one line if unusable
     opt = RunOptions(scenario=sc, out=out, mode=args.mode, compensation=args.compensation,
-                     arm_swing=args.arm_swing, feedforward=args.feedforward, controller=args.controller,
+                     arm_swing=args.arm_swing, push_hold=args.push_hold, feedforward=args.feedforward,
+                     controller=args.controller,
                      duration_s=args.duration,
                      seed=args.seed, bus=bus_spec, bus_argv=bus_argv(args),
                      plant_argv=plant_argv, trace_format=args.trace_format, progress=args.progress,

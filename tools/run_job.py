@@ -38,6 +38,7 @@ class RunOptions:
     mode: str = "lockstep"
     compensation: bool = True
     arm_swing: bool = True
+    push_hold: bool = True                 # --no-push-hold of the firmware (HuroSot)
     feedforward: str = "static"            # --feedforward of the firmware (walking)
     controller: str | None = None
     duration_s: float | None = None
@@ -100,6 +101,8 @@ class Job:
             cmd.append("--no-compensation")
         if not self.opt.arm_swing:
             cmd.append("--no-arm-swing")
+        if not self.opt.push_hold:
+            cmd.append("--no-push-hold")
         if self.opt.feedforward != "static":
             cmd += ["--feedforward", self.opt.feedforward]
         if self.opt.servo_calibration is not None:

@@ -50,8 +50,8 @@ SCENARIOS: dict[str, RunScenario] = {s.name: s for s in (
                 "flat", {}, walk_s(4), "walk", firmware_args={"steps": 4}),
     RunScenario("walk", "20 steps on flat ground with compensation and arm swing", "flat", {},
                 walk_s(20), "walk", firmware_args={"steps": 20}),
-    RunScenario("push", "standing, pushed on the torso (8 N, 0.1 s): falls on the rebound with the "
-                "paper's compensation (made for slow disturbances), stands with --no-compensation",
+    RunScenario("push", "standing, pushed on the torso (8 N, 0.1 s): stands, the compensation held "
+                "through the push; --no-push-hold (the paper's compensation alone) falls on the rebound",
                 "push", {}, 5.0, "stand"),
     RunScenario("ifpc-ellipse", "seed 001 section 4 at HSR-V scale: CoM ellipse, hands on circles "
                 "from 4 s, CoM still from 12 s, 18 s after a 1.8 s start-up",
