@@ -44,3 +44,12 @@ def test_no_hold_without_a_push_without_the_imu_or_when_turned_off():
     assert _thetas(rate=0.5 * PUSH_RATE_RAD_S) == baseline
     assert _thetas(stale=("ImuFeedback",)) == baseline
     assert _thetas(push_hold=False) == baseline
+
+
+def test_the_plots_shade_each_hold_from_its_first_to_past_its_last_tick():
+    from tools.run_plots import hold_windows
+    fw = {"fb_tick": np.arange(100, 110), "push_hold": np.array([0, 1, 1, 0, 0, 1, 0, 0, 1, 1.0])}
+    got = hold_windows(fw)
+    assert [g[0] for g in got] == ["push hold"] * 3
+    assert np.allclose([g[1:] for g in got], [(0.101, 0.103), (0.105, 0.106), (0.108, 0.110)])
+    assert hold_windows({"fb_tick": np.arange(3)}) == []

@@ -34,6 +34,7 @@ def plot_run(out: Path) -> list[Path]:
             ax.set_ylabel(f"ZMP {axis} [mm]")
             ax.grid(True, alpha=0.3)
         _shade(axes, faults)
+        _shade(axes, hold_windows(fw), label="push hold", color="0.6")
         axes[0].legend(loc="best", fontsize=8)
         axes[-1].set_xlabel("time [s]")
         fig.suptitle("ZMP in the feet frame")
@@ -165,11 +166,24 @@ def _fault_windows(out: Path) -> list[tuple[str, float, float]]:
     return [(str(f["fault"]), float(f["start_s"]), float(f["end_s"])) for f in faults if "start_s" in f]
 
 
-def _shade(axes, faults: list[tuple[str, float, float]]) -> None:  # type: ignore[no-untyped-def]
-    """Mark each injected fault's window, labelled on the first axis (for its legend)."""
+def hold_windows(fw: dict[str, np.ndarray]) -> list[tuple[str, float, float]]:
+    """(name, start s, end s) of the HuroSot push holds in a PC104 log (firmware_py/hurosot.py)."""
+    if "push_hold" not in fw:
+        return []
+    held = np.r_[0, (np.asarray(fw["push_hold"]) > 0).astype(int), 0]
+    edges = np.flatnonzero(np.diff(held))
+    t = np.asarray(fw["fb_tick"]) * 1e-3
+    return [("push hold", float(t[a]), float(t[b - 1]) + 1e-3) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def _shade(axes, windows: list[tuple[str, float, float]], label: str | None = None,  # type: ignore[no-untyped-def]
+           color: str | None = None) -> None:
+    """Mark each window (an injected fault's by default), labelled once on the first axis (for its
+    legend): "fault SPEC", or `label` for all of them."""
     for i, ax in enumerate(axes):
-        for j, (spec, t0, t1) in enumerate(faults):
-            ax.axvspan(t0, t1, color=f"C{3 + j % 6}", alpha=0.2, lw=0, label=f"fault {spec}" if i == 0 else None)
+        for j, (spec, t0, t1) in enumerate(windows):
+            name = (label if j == 0 else None) if label else f"fault {spec}"
+            ax.axvspan(t0, t1, color=color or f"C{3 + j % 6}", alpha=0.2, lw=0, label=name if i == 0 else None)
 
 
 def _save(fig, path: Path, plt) -> Path:  # type: ignore[no-untyped-def]
