@@ -117,23 +117,27 @@ def hip_pendulum(model: RobotModel, leg_q: np.ndarray) -> PendulumParams:
 
 RESUME_S = 0.05    # s: the bumpless return from SAFE mode (HuroSotController._bumpless)
 
-# Push hold (not in the paper). The compensation is an integrator of the ZMP error behind a
-# 0.6 Hz filter, made for slow disturbances (the tilting board). A push on the torso drives the
-# ZMP to the toes for a few tenths of a second while the ankles stop the body; the integrator
-# leaned the upper body back into the rebound that follows, and an 8 N, 0.1 s push, which the
-# robot stands without compensation, fell it (`hurohil run push`, at 2.74 s). A push shows in
-# the IMU: the torso's pitch rate less the compensation's own lean rate (d theta/dt) reaches
-# ~1-2 rad/s, where it stays under 0.42 rad/s on the tilting board and 0.28 in a 4-step walk
-# (in-process runs). Above PUSH_RATE_RAD_S the compensation holds its angles for PUSH_HOLD_S.
-# Measured in-process (push 4 / 8 N forward; tilt-board ZMP x error RMS after the tilt): no
-# hold: falls / falls, 0.76 mm; 0.5-0.8 rad/s: stands / stands, 0.76 mm (the tilt never trips
-# it); 0.4: 3.69 mm; 1.0: falls / stands; holds of 0.2-0.8 s all stand. At 0.6 rad/s, forward
-# pushes of 2.5-8 N trip it and stand, 2 N does not trip it and stands, 10 N falls (as without
-# compensation). Over the bus the largest rates were: 8 N push 1.47, 4 N 0.67, tilt-board
-# 0.22, 20-step walk 0.28, yaw 0.29 rad/s. A backward 8 N push falls with or without
-# compensation. Without a fresh IMU the hold is off.
+# Push hold (not in the paper). The compensation is an integrator of the ZMP error behind a 0.6 Hz
+# filter, made for slow disturbances (the tilting board). A push on the torso drives the ZMP to
+# the toes for a few tenths of a second while the ankles stop the body; the integrator leaned the
+# upper body back into the rebound that follows, and an 8 N, 0.1 s push, which the robot stands
+# without compensation, fell it (`hurohil run push --no-push-hold`: at 2.85 s). A push shows in
+# the IMU: the torso's pitch rate less the compensation's own lean rate (d theta/dt) reaches 0.67
+# / 1.47 rad/s for 4 / 8 N pushes, where it stays under 0.22 on the tilting board, 0.28 in the
+# 20-step walk and 0.29 in the yaw walk (over the bus). Above PUSH_RATE_RAD_S the compensation
+# holds its angles until PUSH_HOLD_S after the last sample above it.
+# Over the bus (`hurohil sweep push`, standing with the ZMP at the sole centre; ZMP x error RMS
+# after the push, or the fall), with the hold / the paper's compensation alone / none:
+#   +-8 N: 13.9, 13.1 mm / falls at 2.85, 2.84 s / 13.7, 13.1 mm
+#   +-10 N: 23.8, 19.5 mm / falls at 3.13, 3.03 s / 22.0, 19.8 mm;  12 N: falls in all three
+#   4 N: 6.6 / 10.4 / 6.4 mm;  2 N (does not trip it): 5.2 / 5.2 / 3.2 mm
+# In-process at the tilt-board's stance (ZMP 15 mm behind the centre), forward 4 and 8 N and the
+# tilt-board error after the tilt: thresholds of 0.5-0.8 rad/s save both pushes and leave the
+# tilt-board at 0.76 mm (the tilt never trips it), 0.4 trips on the tilt (3.69 mm), 1.0 lets
+# 4 N fall. At the centred stance a 0.4 s hold let 10 N fall; 0.8 s stands, as no compensation
+# does. Without a fresh IMU, or with the compensation off, there is no hold.
 PUSH_RATE_RAD_S = 0.6     # torso pitch rate not the compensation's own that trips the hold
-PUSH_HOLD_S = 0.4         # s the compensation holds after the last tripping sample
+PUSH_HOLD_S = 0.8         # s the compensation holds after the last tripping sample
 PUSH_RATE_FILTER = 0.2    # per 1 ms tick: the lean rate's low-pass (~5 ms), as the torso follows
 
 
@@ -290,7 +294,7 @@ class HuroSotController:
 
     def _push_hold(self, s: Sensors) -> bool:
         """True while the compensation holds through a push (PUSH_RATE_RAD_S above)."""
-        if not self.opt.push_hold:
+        if not (self.opt.push_hold and self.opt.compensation):
             return False
         x0, x1 = self._theta_hist[0][0], self._theta_hist[1][0]
         self._lean_rate += PUSH_RATE_FILTER * ((x0 - x1) * 1e3 - self._lean_rate)

@@ -19,7 +19,7 @@ def _thetas(push_hold: bool = True, stale: tuple[str, ...] = (), rate: float = 2
     out = []
     lean = [0.0, 0.0]                                  # theta_x of the last two ticks
     own = 0.0                                          # the torso's pitch rate from the lean
-    for k in range(2200):
+    for k in range(1700 + int(round(PUSH_HOLD_S * 1e3))):
         own += PUSH_RATE_FILTER * ((lean[1] - lean[0]) * 1e3 - own)
         gyro = np.array([0.0, own + (rate if 1500 <= k < 1510 else 0.0), 0.0])
         s = Sensors(tick=k, t=k * 1e-3, leg_q=q0.copy(), fsr_counts=SKEWED if k >= 1400 else np.full(8, 500),

@@ -15,8 +15,10 @@ pytestmark = pytest.mark.slow
 
 def test_sigint_stops_plant_and_firmware_and_keeps_the_trace(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "run", "tilt-board", "--out", str(out),
-                             "--no-progress", "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # 60 s of sim: on a quiet host the 8 s default run could end before the signal comes
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "run", "tilt-board", "--duration", "60",
+                             "--out", str(out), "--no-progress", "--no-plots"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     trace = out / "trace.blf"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (out / "plant.log").exists():

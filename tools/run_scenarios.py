@@ -50,9 +50,10 @@ SCENARIOS: dict[str, RunScenario] = {s.name: s for s in (
                 "flat", {}, walk_s(4), "walk", firmware_args={"steps": 4}),
     RunScenario("walk", "20 steps on flat ground with compensation and arm swing", "flat", {},
                 walk_s(20), "walk", firmware_args={"steps": 20}),
-    RunScenario("push", "standing, pushed on the torso (8 N, 0.1 s): stands, the compensation held "
-                "through the push; --no-push-hold (the paper's compensation alone) falls on the rebound",
-                "push", {}, 5.0, "stand"),
+    RunScenario("push", "standing with the ZMP at the sole centre, pushed on the torso (8 N, 0.1 s): "
+                "stands, the compensation held through the push; --no-push-hold (the paper's "
+                "compensation alone) falls on the rebound",
+                "push", {}, 5.0, "stand", firmware_args={"zmp_x_mm": 0.0}),
     RunScenario("ifpc-ellipse", "seed 001 section 4 at HSR-V scale: CoM ellipse, hands on circles "
                 "from 4 s, CoM still from 12 s, 18 s after a 1.8 s start-up",
                 "flat", {}, IFPC_STARTUP_S + IFPC_SCENARIO_S, "stand", controller="ifpc",
