@@ -124,13 +124,17 @@ RESUME_S = 0.05    # s: the bumpless return from SAFE mode (HuroSotController._b
 # without compensation, fell it (`hurohil run push --no-push-hold`: at 2.85 s). A push shows in
 # the IMU: the torso's pitch rate less the compensation's own lean rate (d theta/dt) reaches 0.67
 # / 1.47 rad/s for 4 / 8 N pushes, where it stays under 0.22 on the tilting board, 0.28 in the
-# 20-step walk and 0.29 in the yaw walk (over the bus). Above PUSH_RATE_RAD_S the compensation
-# holds its angles until PUSH_HOLD_S after the last sample above it.
+# 20-step walk and 0.29 in the yaw walk (over the bus). The same for roll where the roll
+# compensation runs (standing): the gyro's x less -d theta_y/dt, 0.12 rad/s at most on the tilting
+# board. Above PUSH_RATE_RAD_S on either axis the compensation holds both angles until PUSH_HOLD_S
+# after the last sample above it.
 # Over the bus (`hurohil sweep push`, standing with the ZMP at the sole centre; ZMP x error RMS
 # after the push, or the fall), with the hold / the paper's compensation alone / none:
 #   +-8 N: 13.9, 13.1 mm / falls at 2.85, 2.84 s / 13.7, 13.1 mm
 #   +-10 N: 23.8, 19.5 mm / falls at 3.13, 3.03 s / 22.0, 19.8 mm;  12 N: falls in all three
 #   4 N: 6.6 / 10.4 / 6.4 mm;  2 N (does not trip it): 5.2 / 5.2 / 3.2 mm
+#   sideways (ZMP y error): +-16 N: 26.7, 27.2 mm / falls at 3.49, 3.33 s / 27.1, 26.8 mm;
+#   12 N: 16.9 / 23.0 / 17.1 mm;  20 N: falls in all three
 # In-process at the tilt-board's stance (ZMP 15 mm behind the centre), forward 4 and 8 N and the
 # tilt-board error after the tilt: thresholds of 0.5-0.8 rad/s save both pushes and leave the
 # tilt-board at 0.76 mm (the tilt never trips it), 0.4 trips on the tilt (3.69 mm), 1.0 lets
@@ -201,6 +205,7 @@ class HuroSotController:
         self._reaction_xy = tuple(self._reaction.tolist())
         self._theta_hist = ((0.0, 0.0),) * 3     # (x, y) compensation angles of the last 3 periods
         self._lean_rate = 0.0                    # rad/s: d theta_x/dt, low-passed (push hold)
+        self._roll_rate = 0.0                    # rad/s: d theta_y/dt, the same
         self._hold_until = -1                    # tick until which the compensation holds (push)
         self.push_holds = 0                      # pushes seen (holds started)
 
@@ -296,9 +301,14 @@ class HuroSotController:
         """True while the compensation holds through a push (PUSH_RATE_RAD_S above)."""
         if not (self.opt.push_hold and self.opt.compensation):
             return False
-        x0, x1 = self._theta_hist[0][0], self._theta_hist[1][0]
+        (x0, y0), (x1, y1) = self._theta_hist[0], self._theta_hist[1]
         self._lean_rate += PUSH_RATE_FILTER * ((x0 - x1) * 1e3 - self._lean_rate)
-        if "ImuFeedback" not in s.stale and abs(float(s.gyro[1]) - self._lean_rate) > PUSH_RATE_RAD_S:
+        self._roll_rate += PUSH_RATE_FILTER * ((y0 - y1) * 1e3 - self._roll_rate)
+        # pitch: the gyro's y follows +d theta_x/dt; roll (only where the roll compensation runs):
+        # its x follows -d theta_y/dt (correlations +0.91 / -0.89 on the tilting board)
+        pushed = (abs(float(s.gyro[1]) - self._lean_rate) > PUSH_RATE_RAD_S
+                  or (self.roll_active and abs(float(s.gyro[0]) + self._roll_rate) > PUSH_RATE_RAD_S))
+        if pushed and "ImuFeedback" not in s.stale:
             if s.tick >= self._hold_until:
                 self.push_holds += 1
             self._hold_until = s.tick + int(round(PUSH_HOLD_S * 1e3))
