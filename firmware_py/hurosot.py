@@ -140,7 +140,7 @@ RESUME_S = 0.05    # s: the bumpless return from SAFE mode (HuroSotController._b
 # tilt-board at 0.76 mm (the tilt never trips it), 0.4 trips on the tilt (3.69 mm), 1.0 lets
 # 4 N fall. At the centred stance a 0.4 s hold let 10 N fall; 0.8 s stands, as no compensation
 # does. Without a fresh IMU, or with the compensation off, there is no hold.
-PUSH_RATE_RAD_S = 0.6     # torso pitch rate not the compensation's own that trips the hold
+PUSH_RATE_RAD_S = 0.6     # torso pitch or roll rate, not the compensation's own, that trips the hold
 PUSH_HOLD_S = 0.8         # s the compensation holds after the last tripping sample
 PUSH_RATE_FILTER = 0.2    # per 1 ms tick: the lean rate's low-pass (~5 ms), as the torso follows
 

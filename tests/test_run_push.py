@@ -17,4 +17,5 @@ def test_the_push_hold_keeps_the_pushed_robot_up_where_the_papers_compensation_a
     fw = np.load(tmp_path / "held" / "pc104.npz")
     t_hold = fw["fb_tick"][fw["push_hold"] > 0] * 1e-3
     assert 2.0 <= t_hold.min() <= 2.15 and t_hold.max() <= 3.8    # from the push, for a while only
+    assert held["push_hold_ms"] == len(t_hold) and bare["push_hold_ms"] == 0
     assert not np.load(tmp_path / "bare" / "pc104.npz")["push_hold"].any()

@@ -245,6 +245,8 @@ def compute_metrics(out: Path, *, scenario: str, controller: str, mode: str, com
     }
     m["compute_us"] = {"pc104_p50": s104.get("compute_p50_us"), "pc104_p99": s104.get("compute_p99_us"),
                        "plant_step_p50": ps.get("step_p50_us")}
+    if fw is not None and "push_hold" in fw:   # ticks HuroSot held its compensation through a push
+        m["push_hold_ms"] = int(np.count_nonzero(np.asarray(fw["push_hold"]) > 0))
     if ps.get("faults"):   # what was injected (plant/faults.py) and what the firmware and the plant did
         m["faults"] = {f["fault"]: int(f["frames"]) for f in ps["faults"]}
         safe = int(np.count_nonzero(np.asarray(fw["mode"]) == PC104_MODE_SAFE)) if fw is not None and "mode" in fw else None
