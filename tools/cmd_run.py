@@ -213,8 +213,10 @@ def print_summary(m: dict[str, Any]) -> None:
                 "zmp_fsr_vs_truth_rms_mm", "yaw_moment_peak_kgcm2s2", "yaw_moment_peak_ma20ms_kgcm2s2",
                 "yaw_moment_peak_planned_kgcm2s2",
                 "steps", "heading_drift_deg", "grf_x_rms_err_N", "grf_z_rms_err_N", "zmp_margin_min_mm",
-                "hand_err_after_1s_mm", "deadline_misses", "faults", "fault_response", "host_steal_pct",
-                "frames", "trace"):
+                "hand_err_after_1s_mm", "push_hold_ms", "deadline_misses", "faults", "fault_response",
+                "host_steal_pct", "frames", "trace"):
+        if key == "push_hold_ms" and not m.get(key):
+            continue                       # shown only for a run in which a push was held
         if key in m:
             t.add_row(key, fmt(m[key]))
         if key == "host_steal_pct" and m.get("mode") == "realtime" and "idle_poll" in m:
