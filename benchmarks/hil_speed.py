@@ -33,6 +33,11 @@ firmware's CPU fell ~40 us per simulated ms and the trace was identical, but the
 not move (`stand` 4 s, 6 interleaved pairs: median 1.53x against 1.56x for two processes). The plant
 steps while the PC104 computes (the one-tick delay), and its serial tick (physics step p50 ~320 us
 in the stack, tick p50 ~470) sets the pace; the plant alone is the ceiling printed third.
+The same night, an hour later, the host turned fast: every process's CPU per tick about halved
+(plant 265, PC104 138, Atmega 29, recorder 34 = 467 us; plant step p50 158 us) and the stack ran
+`stand` at 3.57x and 3.36x (in-process 3.86x / 3.67x, ratio 1.08 / 1.09) and tilt-board 8 s at
+3.09x (runs 2.98-3.11, ratio 1.03): both targets met. The code was the same as in the 1.81x run
+of that evening; only the host's state differed (load average ~1 both times, no steal).
 """
 from __future__ import annotations
 

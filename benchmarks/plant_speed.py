@@ -34,6 +34,9 @@ medians, quiet start (steal 0-11 %): tick 283 -> 272 us, World.step 143 -> 141, 
 80 -> 77. Under load earlier the same day: 357 -> 347 us. The 200 us target is not met:
 stepSimulation (~135 us) and the PyBullet queries and commands (~40) leave ~25 us for the
 models, which take ~95 in Python (plant/PHYSICS.md lists them).
+2026-12-14 23:50, the host in a fast phase (the same code): tick median 154 us, p99 199 us
+(target met), World.step 83, World.read 44, lockstep 3.76x. On this host the figures move ~2x
+between phases; only ratios within one run compare code.
 """
 from __future__ import annotations
 
