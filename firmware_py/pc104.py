@@ -21,16 +21,15 @@ hold still on a robot that stands still). Pc104Status carries the stale flags. W
 depends on what the controller can run without (``Controller.runs_without``):
 - a kind the controller needs (the encoders, for both controllers; IFPC's FSRs): SAFE mode, the
   controller's safe command (HuroSot and IFPC: the H-bridges brake, duty 0 with the bridges
-  enabled; the upper body holds), Pc104Status.Mode = SAFE. It returns to RUN by itself when fresh feedback comes back, without a
-  kick (the speed estimate restarts, HuroSot's joint targets blend back in 50 ms). Braking rather
-  than opening the bridges, measured on `stand` with the encoder frames dropped
-  (plant/faults.py): 20 ms, ZMP error RMS over the next 3 s 4.1 -> 2.5 mm; 50 ms, fell at
-  3.16 s -> stands (5.6 mm); 100 ms falls either way.
+  enabled; the upper body holds), Pc104Status.Mode = SAFE. It returns to RUN by itself when fresh
+  feedback comes back, without a kick (the speed estimate restarts, HuroSot's joint targets blend
+  back in 50 ms). Braking rather than opening the bridges, measured on `stand` with the encoder
+  frames dropped (plant/faults.py): 20 ms, ZMP error RMS over the next 3 s 4.1 -> 2.5 mm; 50 ms,
+  fell at 3.16 s -> stands (5.6 mm); 100 ms falls either way.
 - a kind it runs without: Mode stays RUN and the controller holds what depends on it (HuroSot
-  holds its ZMP compensation while the FSRs are stale; without the IMU only its push hold is
-  off). Before,
-  every stale kind meant SAFE, and on the tilt-board 0.5 s without IMU frames, a sensor HuroSot
-  does not use, braked the legs and the robot fell at 3.58 s (the same with FSR frames).
+  holds its ZMP compensation while the FSRs are stale; without the IMU only its push hold is off).
+  Before, every stale kind meant SAFE, and on the tilt-board 0.5 s without IMU frames, a sensor
+  HuroSot then did not read, braked the legs and the robot fell at 3.58 s (the same with FSRs).
 The plant's watchdog, not this node, is what protects the hardware when the PC104 itself dies.
 """
 from __future__ import annotations
