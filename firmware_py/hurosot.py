@@ -207,7 +207,6 @@ class HuroSotController:
         self._lean_rate = 0.0                    # rad/s: d theta_x/dt, low-passed (push hold)
         self._roll_rate = 0.0                    # rad/s: d theta_y/dt, the same
         self._hold_until = -1                    # tick until which the compensation holds (push)
-        self.push_holds = 0                      # pushes seen (holds started)
 
     # ------------------------------------------------------------------ helpers
     def _phase(self, tick: int) -> str:
@@ -309,8 +308,6 @@ class HuroSotController:
         pushed = (abs(float(s.gyro[1]) - self._lean_rate) > PUSH_RATE_RAD_S
                   or (self.roll_active and abs(float(s.gyro[0]) + self._roll_rate) > PUSH_RATE_RAD_S))
         if pushed and "ImuFeedback" not in s.stale:
-            if s.tick >= self._hold_until:
-                self.push_holds += 1
             self._hold_until = s.tick + int(round(PUSH_HOLD_S * 1e3))
         return s.tick < self._hold_until
 

@@ -22,7 +22,7 @@ def plot_run(out: Path) -> list[Path]:
     fw = _load(out / "pc104.npz")
     plt = _plt()
     written: list[Path] = []
-    faults = _fault_windows(out)
+    faults = [(f"fault {spec}", t0, t1) for spec, t0, t1 in _fault_windows(out)]
     if fw is not None and "zmp_meas" in fw:
         fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
         t = fw["fb_tick"] * 1e-3
@@ -34,7 +34,7 @@ def plot_run(out: Path) -> list[Path]:
             ax.set_ylabel(f"ZMP {axis} [mm]")
             ax.grid(True, alpha=0.3)
         _shade(axes, faults)
-        _shade(axes, hold_windows(fw), label="push hold", color="0.6")
+        _shade(axes, hold_windows(fw), color="0.6")
         axes[0].legend(loc="best", fontsize=8)
         axes[-1].set_xlabel("time [s]")
         fig.suptitle("ZMP in the feet frame")
@@ -176,14 +176,15 @@ def hold_windows(fw: dict[str, np.ndarray]) -> list[tuple[str, float, float]]:
     return [("push hold", float(t[a]), float(t[b - 1]) + 1e-3) for a, b in zip(edges[::2], edges[1::2])]
 
 
-def _shade(axes, windows: list[tuple[str, float, float]], label: str | None = None,  # type: ignore[no-untyped-def]
-           color: str | None = None) -> None:
-    """Mark each window (an injected fault's by default), labelled once on the first axis (for its
-    legend): "fault SPEC", or `label` for all of them."""
+def _shade(axes, windows: list[tuple[str, float, float]], color: str | None = None) -> None:  # type: ignore[no-untyped-def]
+    """Mark each (name, start s, end s) window, each name labelled once on the first axis (for its
+    legend)."""
     for i, ax in enumerate(axes):
-        for j, (spec, t0, t1) in enumerate(windows):
-            name = (label if j == 0 else None) if label else f"fault {spec}"
-            ax.axvspan(t0, t1, color=color or f"C{3 + j % 6}", alpha=0.2, lw=0, label=name if i == 0 else None)
+        seen: set[str] = set()
+        for j, (name, t0, t1) in enumerate(windows):
+            label = name if i == 0 and name not in seen else None
+            seen.add(name)
+            ax.axvspan(t0, t1, color=color or f"C{3 + j % 6}", alpha=0.2, lw=0, label=label)
 
 
 def _save(fig, path: Path, plt) -> Path:  # type: ignore[no-untyped-def]
