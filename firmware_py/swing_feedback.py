@@ -20,6 +20,13 @@ against the plan, at 2-14 instead of 14-58 mm/s forward. Height alone (z): 915 /
 10 / 8 ms (seed 0): 854 / 780 / 767 / 780. What is left is mid-swing: the legs' and the arms' yaw
 moments both reach the ground ~1.3x larger and tens of ms later than eq. 3's rigid point masses
 say, and not by the same filter (stiffer hip yaw joints, x2 / x4: no better, 783 / 950).
+Re-measured 2026-12-15 (first contact of each sole, seed 0, the plant with its rotor correction):
+the soles land 23-32 ms after the plan with this feedback and 23-33 ms before it without. The
+height profile leaves a sole 0.24 mm above the floor 25 ms before touch-down, so a fraction of a
+millimetre of stance-sole tilt, which the encoders cannot see, moves a landing by tens of ms
+either way. Landing through the floor (a target 0.5-1.5 mm low, ramped in over the swing's last
+30-60 ms) moved the touch-down peaks (723 -> 368-669 at 3.96 s) but not the ratio (0.293-0.325),
+which step 3's single support (762-775) holds up as well.
 """
 from __future__ import annotations
 

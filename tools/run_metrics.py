@@ -197,6 +197,22 @@ def ifpc_metrics(fw: dict[str, np.ndarray] | None, plant: dict[str, np.ndarray] 
     return out
 
 
+def steps_taken(fw: dict[str, np.ndarray], fell_at_s: float | None) -> int:
+    """Steps the robot finished: the plan's step number (step_index, 0-based, -1 before the first)
+    is the count of steps begun; after a fall the step in progress then does not count (it was
+    the number of steps played, so a robot that fell in step 2 of 4 reported 4), unless the plan
+    had already played to its end."""
+    step = np.asarray(fw["step_index"], dtype=float)
+    if fell_at_s is None:
+        return int(np.nanmax(step)) + 1
+    before = np.asarray(fw["fb_tick"], dtype=float) * 1e-3 < fell_at_s
+    if not before.any():
+        return 0
+    plan = np.asarray(fw["plan_index"], dtype=float)
+    finished = np.nanmax(plan[before]) >= np.nanmax(plan)
+    return max(int(np.nanmax(step[before])) + int(finished), 0)
+
+
 def compute_metrics(out: Path, *, scenario: str, controller: str, mode: str, compensation: bool,
                     arm_swing: bool, wall_s: float, frames_total: int, judged_from_s: float,
                     walking: bool) -> dict[str, Any]:
@@ -218,11 +234,12 @@ def compute_metrics(out: Path, *, scenario: str, controller: str, mode: str, com
     if controller == "ifpc":
         m.update(ifpc_metrics(fw, plant))
     if walking and plant is not None:
-        yaw = np.unwrap(np.asarray(plant["base_rpy"], dtype=float)[:, 2])
+        # heading and distance up to a fall: a fallen robot's base spins and slides (+-100 deg)
+        n = len(plant["t"]) if m["fell_at_s"] is None else max(int(np.searchsorted(plant["t"], m["fell_at_s"])), 1)
+        yaw = np.unwrap(np.asarray(plant["base_rpy"], dtype=float)[:n, 2])
         m["heading_drift_deg"] = float(np.degrees(yaw[-1] - yaw[0]))
-        # step_index is the plan's step number (0-based, -1 before the first): steps taken = max + 1
-        m["steps"] = int(np.nanmax(fw["step_index"])) + 1 if fw is not None and "step_index" in fw else None
-        pos = np.asarray(plant["base_pos"], dtype=float)
+        m["steps"] = steps_taken(fw, m["fell_at_s"]) if fw is not None and "step_index" in fw else None
+        pos = np.asarray(plant["base_pos"], dtype=float)[:n]
         m["distance_m"] = float(pos[-1, 0] - pos[0, 0])
     dc, sv = ps.get("dc", {}), ps.get("servo", {})
     m["deadline_misses"] = {

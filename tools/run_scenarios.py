@@ -54,6 +54,10 @@ SCENARIOS: dict[str, RunScenario] = {s.name: s for s in (
                 "stands, the compensation held through the push; --no-push-hold (the paper's "
                 "compensation alone) falls on the rebound",
                 "push", {}, 5.0, "stand", firmware_args={"zmp_x_mm": 0.0}),
+    RunScenario("walk-push", "the yaw scenario's 4 steps, pushed forward on the torso (8 N, 0.1 s) at "
+                "3.5 s, in step 2's single support: walks on; `--param time_s=...` moves the push "
+                "through the gait (8 N at 3.0 s, the end of step 1's swing, falls)",
+                "push", {"time_s": 3.5}, walk_s(4), "walk", firmware_args={"steps": 4}),
     RunScenario("ifpc-ellipse", "seed 001 section 4 at HSR-V scale: CoM ellipse, hands on circles "
                 "from 4 s, CoM still from 12 s, 18 s after a 1.8 s start-up",
                 "flat", {}, IFPC_STARTUP_S + IFPC_SCENARIO_S, "stand", controller="ifpc",
