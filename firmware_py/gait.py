@@ -307,6 +307,11 @@ chain is planned through a model of its own; until then "static" gives the bette
 """
 
 
+ARM_LEAD_EXTRA_S = 0.0027
+"""Lead of the arm targets beyond the servo chain's delay (27 ms in all): tuned on the plant with
+arm_swing.ARM_GAIN, which says how."""
+
+
 def plan_walk(model: RobotModel, params: GaitParams = GaitParams(), arm_swing: bool = True,
               com_iterations: int = 3, servo_lead_s: float | None = None,
               feedforward: str = "static") -> GaitPlan:
@@ -314,8 +319,8 @@ def plan_walk(model: RobotModel, params: GaitParams = GaitParams(), arm_swing: b
 
     The arm swing must happen when eq. 5 says, but an RC servo arm trails its target by the
     servo chain's delay (servo_map.servo_chain_delay_s: the 20 ms hold, the latch, the servo's
-    velocity lag; 24.3 ms here, None = that), so upper_q, the targets, lead upper_motion, the
-    motion eqs. 2-3 were computed with, by servo_lead_s. Measured in the yaw scenario (in-process,
+    velocity lag; 24.3 ms here; None = that plus ARM_LEAD_EXTRA_S), so upper_q, the targets,
+    lead upper_motion, the motion eqs. 2-3 were computed with, by servo_lead_s. Measured in the yaw scenario (in-process,
     seed 0, plant-measured 20 ms-mean peak with the plant's rotor correction): 1885 -> 1228
     kg cm^2/s^2 with it (the arms' yaw moment came ~60 ms after the plan's, the legs' ~15 ms).
     feedforward: one of FEEDFORWARDS (tau_ff of the plan)."""
@@ -401,7 +406,9 @@ def plan_walk(model: RobotModel, params: GaitParams = GaitParams(), arm_swing: b
     dyn = feedforward == "dynamic"
     tau_ff = plan_feedforward(model, leg_q, upper_q, pelvis, feet["L"], feet["R"], zmp, phase,
                               every=2 if dyn else 10, dynamic=dyn, dt=p.dt)
-    lead = int(round((servo_chain_delay_s(model.hardware, p.dt) if servo_lead_s is None else servo_lead_s) / p.dt))
+    if servo_lead_s is None:
+        servo_lead_s = servo_chain_delay_s(model.hardware, p.dt) + ARM_LEAD_EXTRA_S
+    lead = int(round(servo_lead_s / p.dt))
     upper_cmd = np.concatenate([upper_q[lead:], np.repeat(upper_q[-1:], lead, axis=0)]) if lead > 0 else upper_q
     mid = 0.5 * (feet["L"] + feet["R"])
     step_of = np.full(t.size, -1, dtype=np.int64)

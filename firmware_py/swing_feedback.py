@@ -26,7 +26,9 @@ height profile leaves a sole 0.24 mm above the floor 25 ms before touch-down, so
 millimetre of stance-sole tilt, which the encoders cannot see, moves a landing by tens of ms
 either way. Landing through the floor (a target 0.5-1.5 mm low, ramped in over the swing's last
 30-60 ms) moved the touch-down peaks (723 -> 368-669 at 3.96 s) but not the ratio (0.293-0.325),
-which step 3's single support (762-775) holds up as well.
+which step 3's single support (762-775) holds up as well. Together with the arm swing calibrated
+on the plant (arm_swing.ARM_GAIN) a 0.25 mm landing offset (LAND_BELOW_M) takes both down:
+0.23 over the bus.
 """
 from __future__ import annotations
 
@@ -39,6 +41,10 @@ from firmware_py.model import RobotModel
 SAMPLE_EVERY = 5            # plan rows between Jacobian samples (5 ms: the legs move little)
 AXES = (2, 3, 4)            # relative-pose components regulated: z, roll, pitch (of x y z rx ry rz)
 LIMIT = np.array([4e-3, 4e-3, 4e-3, 0.05, 0.05, 0.05])   # m, rad: bound of the integrated error
+LAND_BELOW_M = 2.5e-4       # the swing sole's height target at touch-down, below the plan's (m) ...
+LAND_RAMP_S = 0.075         # ... ramped in (raised cosine) over the swing's last this many seconds
+# Why: the soles landed 23-32 ms late (docstring), a fraction of a mm above the floor that the
+# encoders cannot see; 0.25 mm lower lands them near the plan. Tuned with arm_swing.ARM_GAIN.
 _FD_STEP = 1e-4             # rad, finite-difference step of the Jacobians
 
 
@@ -52,9 +58,11 @@ class SwingPoseFeedback:
     """Per-tick correction of the swing leg's joint targets (rad, 12, DBC order)."""
 
     def __init__(self, model: RobotModel, plan: GaitPlan, tau_s: float = 0.010,
-                 decay_s: float = 0.005) -> None:
-        if tau_s <= 0 or decay_s <= 0:
-            raise ValueError(f"tau_s and decay_s must be > 0, got {tau_s}, {decay_s}")
+                 decay_s: float = 0.005, land_below_m: float = LAND_BELOW_M,
+                 land_ramp_s: float = LAND_RAMP_S) -> None:
+        if tau_s <= 0 or decay_s <= 0 or land_ramp_s <= 0:
+            raise ValueError(f"tau_s, decay_s and land_ramp_s must be > 0, "
+                             f"got {tau_s}, {decay_s}, {land_ramp_s}")
         self.gain = plan.dt / tau_s
         self.keep = 1.0 - plan.dt / decay_s
         self._q_plan = plan.leg_q
@@ -72,6 +80,13 @@ class SwingPoseFeedback:
             nearest = (run - run[0] + SAMPLE_EVERY // 2) // SAMPLE_EVERY
             self._sample_of[run] = first + np.minimum(nearest, n - 1)
         samples = np.asarray(samples, dtype=np.int64)
+        # per plan row: the height target's offset (m, <= 0), ramped in before each touch-down
+        self._land_z = np.zeros(len(plan.phase))
+        ramp = max(int(round(land_ramp_s / plan.dt)), 1)
+        for end in np.flatnonzero((swing[:-1] >= 0) & (swing[1:] != swing[:-1])) + 1:
+            a = max(0, end - ramp)
+            x = np.arange(a, end) - a
+            self._land_z[a:end] = -land_below_m * (0.5 - 0.5 * np.cos(np.pi * x / ramp))
         self._jac = np.zeros((samples.size, len(AXES), 12))     # regulated pose error per dq
         self._inv = np.zeros((samples.size, 12, len(AXES)))     # swing-leg dq per pose change
         for n, i in enumerate(samples):
@@ -104,6 +119,7 @@ class SwingPoseFeedback:
             if self._last >= 0 and self._side_of_sample[self._last] != self._side_of_sample[n]:
                 self.error[:] = 0.0                  # the other foot swings: a new error
             err = self._jac[n] @ (self._q_plan[i] - leg_q)          # plan - measured
+            err[0] += self._land_z[i]                                # z: AXES[0]
             self.error = np.clip(self.error + self.gain * err, -self._limit, self._limit)
             self._last = n
         else:

@@ -5,9 +5,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from firmware_py.arm_swing import RATE_FRACTION, arm_displacement
-from firmware_py.gait import (PHASE_SWING_L, PHASE_SWING_R, GaitParams, plan_standing, plan_walk,
-                              support_margin, swing_via_points)
+from firmware_py.arm_swing import ARM_GAIN, RATE_FRACTION, arm_displacement
+from firmware_py.gait import (ARM_LEAD_EXTRA_S, PHASE_SWING_L, PHASE_SWING_R, GaitParams, plan_standing,
+                              plan_walk, support_margin, swing_via_points)
 from firmware_py.leg_ik import IKError, leg_ik, legs_ik
 from firmware_py.model import GRAVITY, UPPER_JOINTS, nominal_model
 from firmware_py.multibody import NM_TO_KGCM2S2, yaw_moment_eq3, zmp_eq2
@@ -138,8 +138,9 @@ def test_walk_starts_and_ends_standing(model, walk):
     np.testing.assert_allclose(walk.leg_q[-1], model.standing_leg_q, atol=1e-4)
     np.testing.assert_allclose(walk.upper_motion[0], model.standing_upper_q, atol=1e-6)
     np.testing.assert_allclose(walk.upper_motion[-1], model.standing_upper_q, atol=1e-4)
-    # the targets lead the motion by the servo chain's delay (24 ms), so they start a hair ahead
-    lead = int(round(servo_chain_delay_s(model.hardware) / walk.dt))
+    # the targets lead the motion by the servo chain's delay (24 ms) and a tuned 2.7 ms, so they
+    # start a hair ahead
+    lead = int(round((servo_chain_delay_s(model.hardware) + ARM_LEAD_EXTRA_S) / walk.dt))
     np.testing.assert_allclose(walk.upper_q[:-lead], walk.upper_motion[lead:], atol=0)
     np.testing.assert_allclose(walk.upper_q[0], model.standing_upper_q, atol=1e-4)
     np.testing.assert_allclose(walk.upper_q[-1], model.standing_upper_q, atol=1e-4)
@@ -181,12 +182,13 @@ def test_arm_swing_cuts_the_planned_yaw_moment_five_fold(walk):
     yes = np.max(np.abs(walk.yaw_moment)) * NM_TO_KGCM2S2
     assert no > 500              # the swing leg does make a yaw moment (paper: 1300)
     assert yes <= no / 5
-    # scaled down only as far as the shoulder servos' speed budget asks (arm_swing.RATE_FRACTION)
-    assert walk.arm is not None and 0.75 < walk.arm.scale < 1.0
+    # scaled down only as far as the shoulder servos' speed budget asks (arm_swing.RATE_FRACTION),
+    # then gained (ARM_GAIN): the arms reach 0.79 of the servo's no-load speed
+    assert walk.arm is not None and 0.6 < walk.arm.scale < 1.0 and walk.arm.gain == ARM_GAIN
     i_r, i_l = UPPER_JOINTS.index("RShoulderPitch"), UPPER_JOINTS.index("LShoulderPitch")
     rate = np.abs(np.gradient(walk.upper_motion[:, i_r], walk.dt)).max()
     speed = float(nominal_model().hardware["rc_servos"]["RShoulderPitch"]["speed_rad_s"])
-    assert 0.6 * speed < rate <= RATE_FRACTION * speed * (1 + 1e-6)
+    assert 0.75 * speed < rate <= ARM_GAIN * RATE_FRACTION * speed * (1 + 1e-6)
     np.testing.assert_allclose(walk.upper_q[:, i_r] + walk.upper_q[:, i_l], 0.0, atol=1e-12)
 
 

@@ -60,3 +60,22 @@ def test_on_plan_gives_no_correction(setup):
     for i in rows[:100]:
         corr = fb.update(int(i), plan.leg_q[i])
     assert np.abs(corr).max() < 1e-12
+
+
+def test_on_plan_the_sole_is_taken_below_the_plan_before_touch_down_only(setup):
+    """LAND_BELOW_M: the last LAND_RAMP_S of a swing the height target goes below the plan, so
+    legs that follow their targets lower the sole by up to that much, and by nothing before."""
+    model, plan, _ = setup
+    fb = SwingPoseFeedback(model, plan, land_below_m=3e-4, land_ramp_s=0.05)
+    rows = np.flatnonzero(plan.phase == PHASE_SWING_L)
+    lowered, corr = [], np.zeros(12)
+    for i in rows:
+        q = plan.leg_q[i] + corr                     # the legs on last tick's targets
+        lowered.append(_relative_pose(model, plan.leg_q[i], 0).translation[2]
+                       - _relative_pose(model, q, 0).translation[2])
+        out = fb.update(int(i), q)
+        corr = np.zeros(12) if out is None else out
+    lowered = np.array(lowered)
+    assert np.abs(lowered[:-60]).max() < 1e-9                  # before the ramp: on plan
+    assert 1.5e-4 < lowered[-1] <= 3e-4 * 1.05                 # at touch-down: most of 0.3 mm
+    assert np.all(np.diff(lowered[-50:]) >= -1e-9)              # going down all the ramp
