@@ -38,6 +38,9 @@ The same night, an hour later, the host turned fast: every process's CPU per tic
 `stand` at 3.57x and 3.36x (in-process 3.86x / 3.67x, ratio 1.08 / 1.09) and tilt-board 8 s at
 3.09x (runs 2.98-3.11, ratio 1.03): both targets met. The code was the same as in the 1.81x run
 of that evening; only the host's state differed (load average ~1 both times, no steal).
+2026-12-15, the same way: stand 2.39x at 00:13 (CPU 731 us per simulated ms, in-process 3.06x),
+1.93x at 00:48 (896 us, 2.52x), 3.15x at 01:41 (530 us, 3.39x, ratio 1.07: met); the ratio
+stays 1.07-1.31 whatever the phase, the absolute speed follows the host.
 """
 from __future__ import annotations
 

@@ -55,7 +55,7 @@ ARM_GAIN: float = 1.33
 robot with a force plate: eq. 4's point-mass arms and eq. 3's rigid legs do not say what reaches
 the ground (the legs' measured yaw moment is ~1.2x eq. 3's; the real two-link arm on its servo
 gives less than eq. 4's point mass). A random search (2026-12-15, in-process yaw scenario, the
-20 ms-mean peak ratio with / without arm swing on plant seeds 0-2, ~330 points) over this gain,
+20 ms-mean peak ratio with / without arm swing on plant seeds 0-2, ~180 points) over this gain,
 RATE_FRACTION, CORNER_RAD_S, the servo lead (gait.ARM_LEAD_EXTRA_S) and the swing sole's landing
 offset (swing_feedback.LAND_BELOW_M) found a region (gain 1.34-1.49, rate 0.55-0.64, corner
 2.1-2.4 rad/s, lead 26-32 ms, landing 0.22-0.45 mm low) where seeds 0 / 1 / 2 give 0.21-0.25 /
@@ -65,9 +65,9 @@ are round ones inside the region. 1.33 and not the region's 1.38: the plan's own
 with these arms) must stay <= 1/5, and at 1.38 it is 411 / 2004; at 1.33, 398 / 2004. With these
 values: in-process 0.235 / 0.277 / 0.215, over the bus (seed 0) 598 / 2598 = 0.23; the swing
 reaches 52 deg and 5.2 rad/s (0.79 of the servo's no-load speed). Neither part alone does it:
-the arm parameters alone reach 0.277 at best at seed 0 (721 / 2606: the touch-down at 3.96 s is
-their floor), the landing alone 0.29-0.33; the landing takes the touch-down impulses down, the
-faster arms the single-support residual."""
+the arm parameters alone (150 more points) reach 0.277 at best at seed 0 (721 / 2606: the
+touch-down at 3.96 s is their floor), the landing alone 0.29-0.33; the landing takes the
+touch-down impulses down, the faster arms the single-support residual."""
 
 CORNER_RAD_S: float = 2.2
 """arm_displacement's drift corner for the swing (rad/s; 1.0 until 2026-12-15, see ARM_GAIN)."""
