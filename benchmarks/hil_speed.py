@@ -39,8 +39,9 @@ The same night, an hour later, the host turned fast: every process's CPU per tic
 3.09x (runs 2.98-3.11, ratio 1.03): both targets met. The code was the same as in the 1.81x run
 of that evening; only the host's state differed (load average ~1 both times, no steal).
 2026-12-15, the same way: stand 2.39x at 00:13 (CPU 731 us per simulated ms, in-process 3.06x),
-1.93x at 00:48 (896 us, 2.52x), 3.15x at 01:41 (530 us, 3.39x, ratio 1.07: met); the ratio
-stays 1.07-1.31 whatever the phase, the absolute speed follows the host.
+1.93x at 00:48 (896 us, 2.52x), 3.15x at 01:41 (530 us, 3.39x, ratio 1.07: met), 2.43x at 01:51
+(719 us, 3.33x): the ratio stays 1.07-1.37 whatever the phase; the stack's CPU, what the VM
+charges for the processes' wake-ups, moves more than the code's own speed.
 """
 from __future__ import annotations
 
